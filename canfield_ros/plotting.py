@@ -1,0 +1,139 @@
+"""Figures of the workspace (matplotlib, headless).
+
+Kept apart from the kinematics core so that importing the core never imports matplotlib.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from canfield_ros.kinematics import Geometry, Limits, forward_kinematics
+from canfield_ros.workspace import NominalWorkspace, ReducedWorkspace
+
+__all__ = ["plot_reduced_workspace", "plot_workspace_panels"]
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _draw_joint(axes, geometry: Geometry, base_angles: Sequence[float]) -> None:
+    fk = forward_kinematics(geometry, np.asarray(base_angles, dtype=float))
+    if not bool(fk.valid):
+        return
+    base = np.vstack([fk.base_hinges, fk.base_hinges[:1]])
+    distal = np.vstack([fk.distal_hinges, fk.distal_hinges[:1]])
+    axes.plot(*base.T, color="0.3", lw=1.5)
+    axes.plot(*distal.T, color="tab:blue", lw=1.5)
+    for i in range(3):
+        arm = np.vstack([fk.base_hinges[i], fk.midpoints[i], fk.distal_hinges[i]])
+        axes.plot(*arm.T, color="0.5", lw=1.0)
+
+
+def _scatter_workspace(axes, workspace: ReducedWorkspace, geometry: Geometry, title: str) -> None:
+    centers = workspace.distal_center[workspace.reachable]
+    if centers.size:
+        color = workspace.plunge[workspace.reachable]
+        axes.scatter(*centers.T, c=color, s=1.0, cmap="viridis", alpha=0.6)
+    span = 2.2 * geometry.l
+    axes.set_xlim(-span, span)
+    axes.set_ylim(-span, span)
+    axes.set_zlim(0.0, span)
+    axes.set_title(title, fontsize=9)
+    axes.set_xlabel("x")
+    axes.set_ylabel("y")
+    axes.set_zlabel("z")
+
+
+def plot_reduced_workspace(
+    path: str | Path,
+    geometry: Geometry,
+    workspace: ReducedWorkspace,
+    nominal: NominalWorkspace | None = None,
+) -> Path:
+    """Write a PNG of one reduced workspace: distal-centre cloud and a polar direction map.
+
+    Parameters
+    ----------
+    path : str or Path
+        Output PNG file.
+    geometry : Geometry
+    workspace : ReducedWorkspace
+    nominal : NominalWorkspace, optional
+        Drawn underneath the reduced directions in the polar map.
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
+    plt = _pyplot()
+    figure = plt.figure(figsize=(10, 4.6))
+    cloud = figure.add_subplot(1, 2, 1, projection="3d")
+    title = (
+        f"motor {workspace.stuck_motor} stuck at {np.degrees(workspace.stuck_angle):.0f} deg: "
+        f"{100 * workspace.reachable_fraction:.1f}% of the hemisphere"
+    )
+    _scatter_workspace(cloud, workspace, geometry, "distal plate centres\n" + title)
+    reachable = np.argwhere(workspace.reachable)
+    if reachable.size:
+        middle = reachable[len(reachable) // 2]
+        _draw_joint(cloud, geometry, workspace.base_angles[tuple(middle)])
+    polar = figure.add_subplot(1, 2, 2, projection="polar")
+    tilt, azimuth = workspace.grid.tilt_azimuth
+    if nominal is not None:
+        polar.scatter(azimuth[nominal.reachable], np.degrees(tilt[nominal.reachable]),
+                      s=0.5, color="0.85", label="nominal")
+    polar.scatter(azimuth[workspace.reachable], np.degrees(tilt[workspace.reachable]),
+                  s=0.5, color="tab:orange", label="reduced")
+    polar.scatter(azimuth[workspace.boundary], np.degrees(tilt[workspace.boundary]),
+                  s=0.8, color="tab:red", label="boundary")
+    polar.set_rmax(90.0)
+    polar.set_title("pointing directions (radius = tilt, deg)", fontsize=9)
+    polar.legend(loc="lower left", fontsize=7, markerscale=8)
+    figure.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+    return path
+
+
+def plot_workspace_panels(
+    path: str | Path,
+    geometry: Geometry,
+    limits: Limits,
+    workspaces: Sequence[ReducedWorkspace],
+) -> Path:
+    """Write the paper's figure: one distal-centre cloud per stuck angle, side by side."""
+    plt = _pyplot()
+    count = len(workspaces)
+    columns = min(3, count)
+    rows = int(np.ceil(count / columns))
+    figure = plt.figure(figsize=(4.2 * columns, 4.0 * rows))
+    for index, workspace in enumerate(workspaces):
+        axes = figure.add_subplot(rows, columns, index + 1, projection="3d")
+        title = (
+            f"theta{workspace.stuck_motor} = {np.degrees(workspace.stuck_angle):.0f} deg: "
+            f"{100 * workspace.reachable_fraction:.1f}%"
+        )
+        _scatter_workspace(axes, workspace, geometry, title)
+    figure.suptitle(
+        f"Reduced workspace, b = {geometry.b:g}, l = {geometry.l:g}, healthy motors "
+        f"{np.degrees(limits.lower.min()):.0f}-{np.degrees(limits.upper.max()):.0f} deg",
+        fontsize=10,
+    )
+    figure.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=100)
+    plt.close(figure)
+    return path
