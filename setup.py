@@ -15,6 +15,8 @@ package_name = 'canfield_ros'
 CONSOLE_SCRIPTS = [
     'canfield-kin = canfield_ros.cli:main',
     'canfield-demo = canfield_ros.demo:main',
+    'controller = canfield_ros.controller:main',
+    'drive_sim = canfield_ros.drive_sim:main',
 ]
 
 setup(

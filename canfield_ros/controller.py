@@ -1,0 +1,657 @@
+"""Controller node: pointing commands in any scheme -> coordinated base-angle trajectories.
+
+A thin ROS adapter around :mod:`canfield_ros.motion_planner` (validation and planning)
+and :mod:`canfield_ros.ros_conversions` (message layouts). Relative names, default
+namespace ``/canfield``.
+
+Subscribed
+----------
+``command/base_angles`` (sensor_msgs/JointState)
+    ``position`` = [theta1, theta2, theta3] rad; ``name`` empty or exactly those names.
+``command/tpp`` (sensor_msgs/JointState)
+    [theta, p, phi] (rad, m, rad) relative to the reference arm (the stuck arm in
+    degraded mode); names ``theta, p, phi``.
+``command/pointing`` (sensor_msgs/JointState)
+    [tilt, azimuth, plunge] (rad, rad, m); names ``tilt, azimuth, plunge``.
+``command/direction`` (geometry_msgs/Vector3Stamped)
+    A direction in the base frame (any non-zero length; ``frame_id`` the base frame or
+    empty), executed as a constant-plunge slew at the current plunge.
+``joint_states`` (sensor_msgs/JointState, sensor data)
+    Measured base angles theta1..3 from the CAN bridge.
+``fault`` (diagnostic_msgs/DiagnosticStatus, transient local)
+    From the fault monitor: level ERROR with ``motor``, ``stuck_angle`` (rad) and
+    ``cause`` enters degraded mode; level OK leaves it.
+
+Published
+---------
+``joint_trajectory`` (trajectory_msgs/JointTrajectory, reliable, depth 10)
+    The planned motion of theta1..3; ``header.stamp`` is the time of ``time_from_start``
+    = 0, where the first point equals the current setpoint.
+``state/pose`` (geometry_msgs/PoseStamped), ``state/pointing``, ``state/tpp``
+    (sensor_msgs/JointState), sensor data: the measured pose through the forward
+    kinematics (``state/tpp`` is NaN where phi is undefined).
+``status`` (diagnostic_msgs/DiagnosticStatus, transient local)
+    Mode, last command, accepted or rejected with the reason, reach margin, condition
+    number, pointing error in degraded mode.
+``markers`` (visualization_msgs/MarkerArray)
+    Plates, links, joints and the pointing arrow for RViz.
+
+Services (std_srvs/Trigger): ``enable``, ``disable``, ``stop``, ``home``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import PoseStamped, Vector3Stamped
+from numpy.typing import NDArray
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+    SetParametersResult,
+)
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import MarkerArray
+
+from canfield_ros.kinematics import (
+    Geometry,
+    Limits,
+    base_angles_from_pointing,
+    forward_kinematics,
+    tpp_from_base_angles,
+)
+from canfield_ros.motion_planner import (
+    JOINT_NAMES,
+    POINTING_NAMES,
+    TPP_NAMES,
+    CommandRejected,
+    MotionPlanner,
+    MotionState,
+    Plan,
+    PlannerSettings,
+)
+from canfield_ros.ros_conversions import (
+    diagnostic_status,
+    direction_from_vector3_stamped,
+    joint_state_message,
+    joint_trajectory_message,
+    mechanism_markers,
+    pose_stamped_message,
+    values_from_joint_state,
+)
+
+__all__ = [
+    "COMMAND_QOS",
+    "TRAJECTORY_QOS",
+    "FEEDBACK_QOS",
+    "STATE_QOS",
+    "LATCHED_QOS",
+    "MARKER_QOS",
+    "DEFAULT_PARAMETERS",
+    "ControllerNode",
+    "main",
+]
+
+#: Commands: reliable, and only the newest pending one is kept (latest wins, no backlog).
+COMMAND_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+#: The trajectory to the CAN bridge: reliable, depth 10 (the bridge's subscription).
+TRAJECTORY_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+#: High-rate feedback in (joint_states) and out (state/*): sensor data.
+FEEDBACK_QOS = qos_profile_sensor_data
+STATE_QOS = qos_profile_sensor_data
+#: State that late joiners need (status, faults): transient local, depth 1.
+LATCHED_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+#: Fault messages: transient local; a few kept so faults of two motors both arrive.
+FAULT_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+#: RViz markers: reliable, newest only.
+MARKER_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+#: Parameter defaults; equal to config/geometry.yaml and config/controller.yaml.
+DEFAULT_PARAMETERS: dict[str, Any] = {
+    "geometry.b": 0.08,
+    "geometry.l": 0.12,
+    "motor_limits.lower": [0.35, 0.35, 0.35],
+    "motor_limits.upper": [3.05, 3.05, 3.05],
+    "plunge_limits.lower": 0.036,
+    "plunge_limits.upper": 0.12,
+    "max_tilt": 1.2,
+    "min_reach_margin": 0.05,
+    "max_condition_number": 20.0,
+    "max_velocity": [2.0, 2.0, 2.0],
+    "max_acceleration": [10.0, 10.0, 10.0],
+    "max_slew_rate": 1.0,
+    "reference_arm": 1,
+    "base_frame_id": "canfield_base",
+    "home_pointing": [0.0, 0.0, 0.09],
+    "trajectory_point_period": 0.02,
+    "joint_state_timeout": 0.5,
+    "max_tracking_error": 0.2,
+    "state_rate": 50.0,
+    "marker_rate": 10.0,
+    "stuck_angle_tolerance": 0.02,
+}
+
+
+def _float_range(low: float, high: float) -> list[FloatingPointRange]:
+    return [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
+
+
+def _descriptor(description: str, kind: int, *, low: float | None = None, high: float | None = None,
+                read_only: bool = False, constraints: str = "") -> ParameterDescriptor:
+    descriptor = ParameterDescriptor(
+        description=description, type=kind, read_only=read_only, additional_constraints=constraints,
+    )
+    if kind == ParameterType.PARAMETER_DOUBLE and low is not None and high is not None:
+        descriptor.floating_point_range = _float_range(low, high)
+    if kind == ParameterType.PARAMETER_INTEGER and low is not None and high is not None:
+        descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
+    return descriptor
+
+
+_D = ParameterType.PARAMETER_DOUBLE
+_DA = ParameterType.PARAMETER_DOUBLE_ARRAY
+_DESCRIPTORS: dict[str, ParameterDescriptor] = {
+    "geometry.b": _descriptor("distance between two hinges of the same plate [m]", _D, low=1e-4, high=10.0, read_only=True),
+    "geometry.l": _descriptor("length of each of the two links of an arm [m]", _D, low=1e-4, high=10.0, read_only=True),
+    "motor_limits.lower": _descriptor(
+        "base-angle lower limit per motor theta1..3 [rad]", _DA,
+        constraints="3 values, 0 <= lower < upper <= 2*pi"),
+    "motor_limits.upper": _descriptor(
+        "base-angle upper limit per motor theta1..3 [rad]", _DA,
+        constraints="3 values, 0 <= lower < upper <= 2*pi"),
+    "plunge_limits.lower": _descriptor("lowest plunge p [m]", _D, low=1e-6, high=10.0,
+                                       constraints="0 < lower < upper <= geometry.l"),
+    "plunge_limits.upper": _descriptor("highest plunge p [m]", _D, low=1e-6, high=10.0,
+                                       constraints="0 < lower < upper <= geometry.l"),
+    "max_tilt": _descriptor("largest tilt accepted [rad]", _D, low=0.01, high=3.1),
+    "min_reach_margin": _descriptor(
+        "smallest per-arm reach margin (distance from full reach) accepted along a motion [rad]", _D,
+        low=0.0, high=1.5),
+    "max_condition_number": _descriptor(
+        "largest condition number of the pointing Jacobian accepted along a motion", _D, low=1.0, high=1e6),
+    "max_velocity": _descriptor("per-motor velocity limit theta1..3 [rad/s]", _DA, constraints="3 values > 0"),
+    "max_acceleration": _descriptor("per-motor acceleration limit theta1..3 [rad/s^2]", _DA,
+                                    constraints="3 values > 0"),
+    "max_slew_rate": _descriptor("largest angular speed of the pointing direction [rad/s]", _D,
+                                 low=1e-3, high=100.0),
+    "reference_arm": _descriptor("reference arm k of the (theta, p, phi) scheme", ParameterType.PARAMETER_INTEGER,
+                                 low=1, high=3),
+    "base_frame_id": _descriptor("frame id of the base frame (commands, pose, markers)",
+                                 ParameterType.PARAMETER_STRING, constraints="non-empty"),
+    "home_pointing": _descriptor("pose of the home service: [tilt rad, azimuth rad, plunge m]", _DA,
+                                 constraints="3 values, reachable"),
+    "trajectory_point_period": _descriptor("time between published trajectory points [s]", _D,
+                                           low=0.001, high=0.5),
+    "joint_state_timeout": _descriptor("commands are refused when joint_states is older than this [s]", _D,
+                                       low=0.01, high=60.0),
+    "max_tracking_error": _descriptor(
+        "above this |setpoint - measured| [rad] a new motion starts from the measured position", _D,
+        low=1e-4, high=6.3),
+    "state_rate": _descriptor("largest rate of state/pose, state/pointing, state/tpp [Hz]", _D,
+                              low=0.1, high=1000.0),
+    "marker_rate": _descriptor("rate of the RViz markers [Hz], 0 = off", _D, low=0.0, high=100.0),
+    "stuck_angle_tolerance": _descriptor(
+        "degraded mode: largest difference between a commanded and the stuck angle [rad]", _D,
+        low=0.0, high=1.0),
+}
+
+
+@dataclass(frozen=True)
+class _Measured:
+    position: NDArray[np.float64]
+    received: float  # time.monotonic() at reception
+
+
+def _settings_from(values: dict[str, Any]) -> PlannerSettings:
+    """Planner settings from parameter values; ValueError naming a bad one."""
+    geometry = Geometry(values["geometry.b"], values["geometry.l"])
+    limits = Limits(
+        tuple(values["motor_limits.lower"]), tuple(values["motor_limits.upper"]),
+        values["plunge_limits.lower"], values["plunge_limits.upper"],
+    )
+    return PlannerSettings(
+        geometry=geometry,
+        limits=limits,
+        max_velocity=np.asarray(values["max_velocity"], dtype=float),
+        max_acceleration=np.asarray(values["max_acceleration"], dtype=float),
+        max_slew_rate=values["max_slew_rate"],
+        max_tilt=values["max_tilt"],
+        min_reach_margin=values["min_reach_margin"],
+        max_condition_number=values["max_condition_number"],
+        reference_arm=values["reference_arm"],
+        point_period=values["trajectory_point_period"],
+        stuck_angle_tolerance=values["stuck_angle_tolerance"],
+    )
+
+
+def _check_parameters(values: dict[str, Any]) -> PlannerSettings:
+    """Every cross-parameter rule; returns the planner settings or raises ValueError."""
+    settings = _settings_from(values)
+    if not str(values["base_frame_id"]).strip():
+        raise ValueError("base_frame_id must be non-empty")
+    home = np.asarray(values["home_pointing"], dtype=float)
+    if home.shape != (3,) or not np.all(np.isfinite(home)):
+        raise ValueError(f"home_pointing must be 3 finite numbers [tilt, azimuth, plunge], got {values['home_pointing']!r}")
+    if not 0.0 <= home[0] <= settings.max_tilt:
+        raise ValueError(f"home_pointing tilt {home[0]!r} rad must lie in [0, max_tilt={settings.max_tilt!r}]")
+    ik = base_angles_from_pointing(settings.geometry, home, limits=settings.limits)
+    if not bool(ik.reachable):
+        raise ValueError(f"home_pointing {home.tolist()!r} is unreachable: {ik.reason()}")
+    return settings
+
+
+class ControllerNode(Node):
+    """The controller (see the module docstring for its interface).
+
+    Parameters
+    ----------
+    node_name : str
+        Default ``controller``.
+    **kwargs
+        Passed to :class:`rclpy.node.Node` (``namespace``, ``context``,
+        ``parameter_overrides``, ...).
+
+    Raises
+    ------
+    ValueError
+        When the parameters given at start-up are inconsistent (e.g. unreachable home).
+    """
+
+    def __init__(self, node_name: str = "controller", **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        for name, default in DEFAULT_PARAMETERS.items():
+            self.declare_parameter(name, default, _DESCRIPTORS[name])
+        self._values = {name: self.get_parameter(name).value for name in DEFAULT_PARAMETERS}
+        self._planner = MotionPlanner(_check_parameters(self._values))
+        self._pending_settings: PlannerSettings | None = None
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+        self._enabled = False
+        self._plan: Plan | None = None
+        self._measured: _Measured | None = None
+        self._last_state_publish = -math.inf
+        self._last_marker_publish = -math.inf
+        self._faults: dict[int, tuple[float, str]] = {}
+        self._last_status: dict[str, Any] = {"last_command": "none", "result": "none", "reason": ""}
+
+        self._trajectory_pub = self.create_publisher(JointTrajectory, "joint_trajectory", TRAJECTORY_QOS)
+        self._pose_pub = self.create_publisher(PoseStamped, "state/pose", STATE_QOS)
+        self._pointing_pub = self.create_publisher(JointState, "state/pointing", STATE_QOS)
+        self._tpp_pub = self.create_publisher(JointState, "state/tpp", STATE_QOS)
+        self._status_pub = self.create_publisher(DiagnosticStatus, "status", LATCHED_QOS)
+        self._marker_pub = self.create_publisher(MarkerArray, "markers", MARKER_QOS)
+
+        self.create_subscription(JointState, "command/base_angles", self._on_base_angles, COMMAND_QOS)
+        self.create_subscription(JointState, "command/tpp", self._on_tpp, COMMAND_QOS)
+        self.create_subscription(JointState, "command/pointing", self._on_pointing, COMMAND_QOS)
+        self.create_subscription(Vector3Stamped, "command/direction", self._on_direction, COMMAND_QOS)
+        self.create_subscription(JointState, "joint_states", self._on_joint_states, FEEDBACK_QOS)
+        self.create_subscription(DiagnosticStatus, "fault", self._on_fault, FAULT_QOS)
+
+        self.create_service(Trigger, "enable", self._on_enable)
+        self.create_service(Trigger, "disable", self._on_disable)
+        self.create_service(Trigger, "stop", self._on_stop)
+        self.create_service(Trigger, "home", self._on_home)
+        self._publish_status(DiagnosticStatus.OK, "disabled: call the enable service to accept commands")
+        self.get_logger().info("controller ready (disabled until the enable service is called)")
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def planner(self) -> MotionPlanner:
+        """The motion planner (degraded mode: ``planner.set_stuck_motor``)."""
+        return self._planner
+
+    @property
+    def enabled(self) -> bool:
+        """Whether commands are accepted."""
+        return self._enabled
+
+    @property
+    def mode(self) -> str:
+        """``disabled``, ``fixed`` (two motors stuck), ``degraded``, ``moving`` or ``idle``."""
+        if not self._enabled:
+            return "disabled"
+        stuck = self._planner.stuck_motors
+        if len(stuck) >= 2:
+            return "fixed"
+        if stuck:
+            return "degraded"
+        if self._plan is not None and self._now() < self._plan.trajectory.end_time:
+            return "moving"
+        return "idle"
+
+    # ------------------------------------------------------------------ parameters
+    def _validate_parameters(self, parameters: Sequence[Parameter]) -> SetParametersResult:
+        values = dict(self._values)
+        for parameter in parameters:
+            if parameter.name in values:
+                values[parameter.name] = parameter.value
+        try:
+            self._pending_settings = _check_parameters(values)
+        except (ValueError, TypeError) as error:
+            self._pending_settings = None
+            return SetParametersResult(successful=False, reason=str(error))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, parameters: Sequence[Parameter]) -> None:
+        for parameter in parameters:
+            if parameter.name in self._values:
+                self._values[parameter.name] = parameter.value
+        if self._pending_settings is not None:
+            self._planner.settings = self._pending_settings
+        self.get_logger().info(
+            "parameters changed: " + ", ".join(f"{p.name}={p.value!r}" for p in parameters))
+
+    # ------------------------------------------------------------------ helpers
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _start_state(self, now: float) -> MotionState:
+        """The current setpoint: the plan in progress at ``now``, else the measured position."""
+        measured = self._measured
+        if measured is None:
+            raise CommandRejected("no joint_states received: the measured position is unknown")
+        age = time.monotonic() - measured.received
+        if age > self._values["joint_state_timeout"]:
+            raise CommandRejected(
+                f"joint_states is stale: last message {age:.2f} s ago "
+                f"(joint_state_timeout {self._values['joint_state_timeout']:g} s)")
+        if self._plan is not None:
+            state = self._plan.trajectory.state_at(now)
+            error = float(np.max(np.abs(state.position - measured.position)))
+            if error <= self._values["max_tracking_error"]:
+                return state
+            self.get_logger().warning(
+                f"setpoint and measured position differ by {error:.3f} rad (max_tracking_error "
+                f"{self._values['max_tracking_error']:g} rad): planning from the measured position",
+                throttle_duration_sec=1.0)
+        return MotionState(measured.position.copy())
+
+    def _publish_plan(self, plan: Plan) -> None:
+        trajectory = plan.trajectory
+        self._trajectory_pub.publish(joint_trajectory_message(
+            trajectory.start_time, trajectory.times, trajectory.positions, trajectory.velocities,
+            trajectory.accelerations, JOINT_NAMES, self._values["base_frame_id"]))
+        self._plan = plan
+
+    def _publish_status(self, level: bytes, message: str, **extra: Any) -> None:
+        values: dict[str, Any] = {"mode": self.mode, **self._last_status, **extra}
+        stuck = self._planner.stuck_motors
+        if stuck:
+            values["stuck_motors"] = ", ".join(f"{m}@{a:.4f}" for m, a in sorted(stuck.items()))
+        self._status_pub.publish(diagnostic_status(
+            f"{self.get_name()}", level[0] if isinstance(level, bytes) else int(level), message, values,
+            hardware_id="canfield"))
+
+    def _reject(self, scheme: str, command: str, reason: str) -> None:
+        self._last_status = {"last_command": f"{scheme} {command}", "result": "rejected", "reason": reason}
+        self._publish_status(DiagnosticStatus.WARN, f"rejected {scheme}: {reason}")
+        self.get_logger().warning(f"rejected {scheme} {command}: {reason}", throttle_duration_sec=1.0)
+
+    def _execute(self, scheme: str, command: str, plan_with: Callable[[MotionState, float], Plan]) -> Plan | None:
+        """Plan from the current setpoint and publish; reject with the reason otherwise."""
+        if not self._enabled:
+            self._reject(scheme, command, "controller disabled: call the enable service first")
+            return None
+        now = self._now()
+        try:
+            plan = plan_with(self._start_state(now), now)
+        except ValueError as error:  # CommandRejected, or a ValueError from the core
+            self._reject(scheme, command, str(error))
+            return None
+        self._publish_plan(plan)
+        self._last_status = {
+            "last_command": f"{scheme} {command}",
+            "result": "accepted",
+            "reason": plan.note,
+        }
+        level = DiagnosticStatus.WARN if plan.pointing_error > 0.0 else DiagnosticStatus.OK
+        self._publish_status(
+            level,
+            f"accepted {scheme}: {plan.trajectory.duration:.3f} s" + (f"; {plan.note}" if plan.note else ""),
+            reach_margin=plan.reach_margin,
+            condition_number=plan.condition_number,
+            duration=plan.trajectory.duration,
+            target_base_angles=plan.target_base_angles,
+            target_pointing=plan.target_pointing,
+            pointing_error=plan.pointing_error,
+            replacement=plan.replacement,
+        )
+        return plan
+
+    # ------------------------------------------------------------------ commands
+    def _on_joint_state_command(self, scheme: str, names: Sequence[str], message: JointState,
+                                plan: Callable[[MotionState, Any, float], Plan]) -> None:
+        try:
+            values = values_from_joint_state(message, names)
+        except ValueError as error:
+            self._reject(scheme, f"{list(message.name)} {list(message.position)}", str(error))
+            return
+        self._execute(scheme, _fmt(values), lambda start, now: plan(start, values, now))
+
+    def _on_base_angles(self, message: JointState) -> None:
+        self._on_joint_state_command("base_angles", JOINT_NAMES, message, self._planner.plan_base_angles)
+
+    def _on_tpp(self, message: JointState) -> None:
+        self._on_joint_state_command("tpp", TPP_NAMES, message, self._planner.plan_tpp)
+
+    def _on_pointing(self, message: JointState) -> None:
+        self._on_joint_state_command("pointing", POINTING_NAMES, message, self._planner.plan_pointing)
+
+    def _on_direction(self, message: Vector3Stamped) -> None:
+        try:
+            vector = direction_from_vector3_stamped(message, self._values["base_frame_id"])
+        except ValueError as error:
+            v = message.vector
+            self._reject("direction", f"[{v.x}, {v.y}, {v.z}] in {message.header.frame_id!r}", str(error))
+            return
+        self._execute("direction", _fmt(vector),
+                      lambda start, now: self._planner.plan_direction(start, vector, now))
+
+    # ------------------------------------------------------------------ feedback
+    def _on_joint_states(self, message: JointState) -> None:
+        try:
+            position = values_from_joint_state(JointState(name=message.name, position=message.position), JOINT_NAMES)
+        except ValueError as error:
+            self.get_logger().warning(f"ignoring joint_states: {error}", throttle_duration_sec=5.0)
+            return
+        self._measured = _Measured(position, time.monotonic())
+        now = time.monotonic()
+        if now - self._last_state_publish < 1.0 / self._values["state_rate"]:
+            return
+        self._last_state_publish = now
+        settings = self._planner.settings
+        fk = forward_kinematics(settings.geometry, position)
+        stamp = message.header.stamp
+        frame = self._values["base_frame_id"]
+        if not bool(fk.valid):
+            self.get_logger().warning(f"measured base angles {position.tolist()} have no pose",
+                                      throttle_duration_sec=5.0)
+            return
+        self._pose_pub.publish(pose_stamped_message(fk.distal_center, fk.distal_rotation, frame, stamp))
+        self._pointing_pub.publish(joint_state_message(
+            POINTING_NAMES, [float(fk.tilt), float(fk.azimuth), float(fk.plunge)], stamp))
+        stuck = self._planner.stuck_motors
+        arm = next(iter(stuck)) if len(stuck) == 1 else settings.reference_arm
+        tpp = tpp_from_base_angles(settings.geometry, position, arm).tpp
+        self._tpp_pub.publish(joint_state_message(TPP_NAMES, tpp, stamp))
+        rate = self._values["marker_rate"]
+        if rate > 0.0 and now - self._last_marker_publish >= 1.0 / rate:
+            self._last_marker_publish = now
+            self._marker_pub.publish(mechanism_markers(
+                fk.base_hinges, fk.midpoints, fk.distal_hinges, fk.distal_center, fk.pointing,
+                frame, stamp, settings.geometry.l))
+
+    def _on_fault(self, message: DiagnosticStatus) -> None:
+        """Degraded mode from the fault monitor: ERROR = motor stuck, OK = cleared."""
+        values = {pair.key: pair.value for pair in message.values}
+        level = message.level[0] if isinstance(message.level, bytes) else int(message.level)
+        try:
+            motor = int(values["motor"]) if "motor" in values else None
+            if motor is not None and not 1 <= motor <= 3:
+                raise ValueError(f"motor must be 1, 2 or 3, got {values['motor']!r}")
+            if level == DiagnosticStatus.ERROR[0]:
+                if motor is None or "stuck_angle" not in values:
+                    raise ValueError(f"a stall needs 'motor' and 'stuck_angle', got keys {sorted(values)}")
+                angle = float(values["stuck_angle"])
+                self._planner.set_stuck_motor(motor, angle)
+            elif level == DiagnosticStatus.OK[0]:
+                self._planner.clear_stuck_motor(motor)
+            else:
+                return
+        except ValueError as error:
+            self.get_logger().error(f"ignoring malformed fault message: {error}", throttle_duration_sec=5.0)
+            return
+        cause = values.get("cause", "")
+        if level == DiagnosticStatus.ERROR[0]:
+            self.get_logger().error(
+                f"motor {motor} stuck at {values['stuck_angle']} rad ({cause}): degraded mode")
+            self._hold_after_fault()
+            self._last_status = {"last_command": "fault", "result": "degraded",
+                                 "reason": f"motor {motor} stuck at {float(values['stuck_angle']):.4f} rad ({cause})"}
+            self._publish_status(DiagnosticStatus.ERROR, f"{self.mode}: motor {motor} stuck ({cause})")
+        else:
+            # Back to normal from the measured position: the next plan starts there.
+            self._plan = None
+            if self._enabled and self._measured is not None:
+                self._publish_plan_from_measured()
+            self._last_status = {"last_command": "fault cleared", "result": "normal" if not self._planner.stuck_motors else "degraded",
+                                 "reason": f"motor {motor if motor is not None else 'all'} cleared"}
+            self.get_logger().info(f"fault cleared for motor {motor if motor is not None else 'all'}")
+            self._publish_status(DiagnosticStatus.OK, f"{self.mode}: fault cleared")
+
+    def _hold_after_fault(self) -> None:
+        """Brake the healthy motors and pin the stuck one where it is."""
+        if not self._enabled or self._measured is None:
+            self._plan = None
+            return
+        now = self._now()
+        try:
+            start = self._start_state(now)
+        except CommandRejected:
+            self._plan = None
+            return
+        self._publish_plan(self._planner.plan_stop(start, now))
+
+    def _publish_plan_from_measured(self) -> None:
+        now = self._now()
+        self._publish_plan(self._planner.plan_stop(MotionState(self._measured.position.copy()), now))
+
+    # ------------------------------------------------------------------ services
+    def _on_enable(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if self._enabled:
+            response.success, response.message = True, "already enabled"
+            return response
+        measured = self._measured
+        if measured is None or time.monotonic() - measured.received > self._values["joint_state_timeout"]:
+            response.success = False
+            response.message = "cannot enable: no fresh joint_states (is the CAN bridge running?)"
+            self._last_status = {"last_command": "enable", "result": "rejected", "reason": response.message}
+            self._publish_status(DiagnosticStatus.WARN, response.message)
+            return response
+        self._enabled = True
+        self._plan = None  # the next motion starts from the measured position
+        response.success, response.message = True, "enabled"
+        self._last_status = {"last_command": "enable", "result": "accepted", "reason": ""}
+        self._publish_status(DiagnosticStatus.OK, "enabled")
+        self.get_logger().info("enabled")
+        return response
+
+    def _brake(self) -> Plan | None:
+        now = self._now()
+        try:
+            start = self._start_state(now)
+        except CommandRejected as error:
+            self.get_logger().warning(f"stop: {error}", throttle_duration_sec=1.0)
+            return None
+        plan = self._planner.plan_stop(start, now)
+        self._publish_plan(plan)
+        return plan
+
+    def _on_disable(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if self._enabled:
+            self._brake()
+        self._enabled = False
+        response.success, response.message = True, "disabled"
+        self._last_status = {"last_command": "disable", "result": "accepted", "reason": ""}
+        self._publish_status(DiagnosticStatus.OK, "disabled")
+        self.get_logger().info("disabled")
+        return response
+
+    def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if not self._enabled:
+            response.success, response.message = True, "disabled: nothing is moving"
+            return response
+        plan = self._brake()
+        if plan is None:
+            response.success, response.message = False, "cannot stop: the measured position is unknown"
+        else:
+            response.success = True
+            response.message = f"stopping within {plan.trajectory.duration:.3f} s at {_fmt(plan.target_base_angles)} rad"
+        self._last_status = {"last_command": "stop", "result": "accepted" if response.success else "rejected",
+                             "reason": "" if response.success else response.message}
+        self._publish_status(DiagnosticStatus.OK if response.success else DiagnosticStatus.WARN, response.message)
+        return response
+
+    def _on_home(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        home = np.asarray(self._values["home_pointing"], dtype=float)
+        plan = self._execute("home", _fmt(home), lambda start, now: self._planner.plan_pointing(start, home, now))
+        response.success = plan is not None
+        response.message = (
+            f"homing to {_fmt(home)} in {plan.trajectory.duration:.3f} s" if plan is not None
+            else f"home rejected: {self._last_status['reason']}"
+        )
+        return response
+
+
+def _fmt(values: Any) -> str:
+    return "[" + ", ".join(f"{float(v):.6g}" for v in np.asarray(values, dtype=float).reshape(-1)) + "]"
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the controller in namespace ``/canfield`` (remappable) until shut down."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = ControllerNode(namespace="/canfield")
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,19 @@
+# CANopen drives of the three base motors, shared by can_bridge and drive_sim
+# (ROS parameter file). Lists are per motor, in the order motor 1, 2, 3 (θ1, θ2, θ3).
+# Counts ↔ base angle θ_i (docs/kinematics-conventions.md, radians):
+#   θ = zero_offset + direction · 2π · counts / (counts_per_rev · gear_ratio)
+/**:
+  ros__parameters:
+    node_ids: [1, 2, 3]                   # CANopen node id of each drive (1..127)
+    joint_names: [theta1, theta2, theta3]
+    counts_per_rev: [4096, 4096, 4096]    # encoder counts per motor revolution
+    gear_ratio: [100.0, 100.0, 100.0]     # motor revolutions per joint revolution
+    direction: [1, 1, 1]                  # +1: counts increase with θ, -1: decrease
+    zero_offset: [0.0, 0.0, 0.0]          # θ at count 0 [rad]
+    rated_torque: [2.0, 2.0, 2.0]         # torque for 1000 per mille (0x6077) [N·m]
+    master_node_id: 127                   # node id of the bridge's heartbeat (0x700 + id)
+    heartbeat_period_ms: 100              # drives' producer heartbeat time, 0x1017 [ms]
+    master_heartbeat_period_ms: 100       # bridge's heartbeat period [ms]
+    master_heartbeat_timeout_ms: 300      # drives' consumer heartbeat time, 0x1016 [ms]
+    following_error_window: 0.1           # drives' following error window, 0x6065 [rad]
+    following_error_timeout_ms: 100       # drives' following error time-out, 0x6066 [ms]
