@@ -61,6 +61,7 @@ __all__ = [
     "pointing_from_tpp",
     "tpp_from_pointing",
     "reach_margin",
+    "singularity_measures",
     "pointing_jacobian",
     "condition_number",
     "constant_plunge_path",
@@ -1200,16 +1201,98 @@ def tpp_from_pointing(
 # --------------------------------------------------------------------------------------
 
 
+def singularity_measures(
+    geometry: Geometry, base_angles: ArrayLike, pointing: ArrayLike | None = None
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Reach margin per arm and condition number of the pointing Jacobian, in one pass.
+
+    Parameters
+    ----------
+    geometry : Geometry
+    base_angles : array_like, shape (..., 3)
+        rad.
+    pointing : array_like, shape (..., 3), optional
+        ``(tilt, azimuth, plunge)`` of the same poses when the caller already has it
+        (saves the forward kinematics); computed when omitted.
+
+    Returns
+    -------
+    margin : ndarray, shape (..., 3)
+        See :func:`reach_margin`.
+    cond : ndarray, shape (...)
+        See :func:`condition_number`.
+    """
+    theta = _as_poses("base_angles", base_angles)
+    pose = (
+        pointing_from_base_angles(geometry, theta)
+        if pointing is None
+        else np.broadcast_to(np.asarray(pointing, dtype=float), theta.shape)
+    )
+    shape = theta.shape[:-1]
+    theta = theta.reshape(-1, ARM_COUNT)
+    pose = pose.reshape(-1, ARM_COUNT)
+    margin, cond = _singularity_measures(geometry, theta, pose)
+    return margin.reshape(shape + (ARM_COUNT,)), cond.reshape(shape)
+
+
+def _singularity_measures(
+    geometry: Geometry, theta: NDArray[np.float64], pose: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`singularity_measures` on (N, 3) arrays; ``nan`` where ``pose`` is ``nan``."""
+    r, l = geometry.r, geometry.l
+    tilt, azimuth, plunge = pose[:, 0], pose[:, 1], pose[:, 2]
+    valid = np.all(np.isfinite(pose), axis=-1)
+    half = 0.5 * tilt
+    sin_half, n_z = np.sin(half), np.cos(half)
+    cos_az, sin_az = np.cos(azimuth), np.sin(azimuth)
+    along = (sin_half * cos_az)[:, None] * _U[:, 0] + (sin_half * sin_az)[:, None] * _U[:, 1]
+    n_z3 = n_z[:, None]
+    with np.errstate(invalid="ignore"):
+        sine = ((plunge * n_z)[:, None] - along * r) / (l * np.hypot(along, n_z3))
+        margin = np.arccos(np.clip(np.abs(sine), 0.0, 1.0))
+    cos_t, sin_t = np.cos(theta), np.sin(theta)
+    # dF_i/dtheta_i for F_i = n.M_i - p n_z.
+    f_theta = l * (sin_t * along + cos_t * n_z3)
+    # dF_i/d(v, p/l) with the tilt vector v = tilt (cos az, sin az): no coordinate
+    # singularity at tilt 0, unlike the azimuth. With f = sin(tilt/2)/tilt and
+    # g = f'(tilt)/tilt: dn_xy/dv = f I + g v v^T, dn_z/dv = -f v / 2.
+    small = tilt < 1e-3
+    safe = np.where(small, 1.0, tilt)
+    f = np.where(small, 0.5 - tilt**2 / 48.0, np.sin(0.5 * safe) / safe)
+    g = np.where(
+        small,
+        -1.0 / 24.0 + tilt**2 / 960.0,
+        (0.5 * safe * np.cos(0.5 * safe) - np.sin(0.5 * safe)) / safe**3,
+    )
+    v = tilt[:, None] * np.stack([cos_az, sin_az], axis=-1)
+    dn_xy = f[:, None, None] * np.eye(2) + g[:, None, None] * v[:, :, None] * v[:, None, :]
+    dn_z = -0.5 * f[:, None] * v
+    radial = r - l * cos_t
+    f_v = (radial[:, :, None] * _U[None, :, :2]) @ dn_xy + (
+        (l * sin_t - plunge[:, None])[:, :, None] * dn_z[:, None, :]
+    )
+    f_p = np.broadcast_to((-l * n_z)[:, None, None], (tilt.size, ARM_COUNT, 1))
+    # J = -F_y^{-1} diag(F_theta) has the condition number of diag(1/F_theta) F_y.
+    zero = np.abs(f_theta) <= 1e-14 * l
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inverse_jacobian = np.concatenate([f_v, f_p], axis=-1) / np.where(zero, np.nan, f_theta)[:, :, None]
+    finite = np.all(np.isfinite(inverse_jacobian), axis=(-2, -1))
+    singular_values = np.linalg.svd(
+        np.where(finite[:, None, None], inverse_jacobian, 0.0), compute_uv=False
+    )
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cond = singular_values[:, 0] / singular_values[:, -1]
+    cond = np.where(finite & (singular_values[:, -1] > 0.0), cond, np.inf)
+    return np.where(valid[:, None], margin, np.nan), np.where(valid, cond, np.nan)
+
+
 def reach_margin(geometry: Geometry, base_angles: ArrayLike) -> NDArray[np.float64]:
     """Per-arm distance from full reach, ``acos|sin(theta_i - delta_i)|``, rad.
 
     0 at full reach (knee-in and knee-out merge, a boundary singularity); ``pi/2`` with
     the arm's two roots opposite each other. Shape (..., 3); ``nan`` where no pose exists.
     """
-    theta = _as_poses("base_angles", base_angles)
-    fk = _forward(geometry, theta)
-    delta, _ = _arm_sine(geometry, fk.normal, fk.offset)
-    return np.arccos(np.clip(np.abs(np.sin(theta - delta)), 0.0, 1.0))
+    return singularity_measures(geometry, base_angles)[0]
 
 
 def _adjugate_solve(
@@ -1269,34 +1352,6 @@ def pointing_jacobian(geometry: Geometry, base_angles: ArrayLike) -> NDArray[np.
     return _adjugate_solve(f_x, f_theta)
 
 
-def _tilt_vector_partials(
-    geometry: Geometry, fk: ForwardKinematics, mid: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """``dF_i/d(v_x, v_y, p/l)`` with the tilt vector ``v = tilt (cos az, sin az)``.
-
-    The tilt vector has no coordinate singularity at tilt 0, unlike the azimuth.
-    """
-    tilt = fk.tilt
-    v = tilt[..., None] * np.stack([np.cos(fk.azimuth), np.sin(fk.azimuth)], axis=-1)
-    small = tilt < 1e-3
-    safe = np.where(small, 1.0, tilt)
-    # f = sin(tilt/2)/tilt and g = f'(tilt)/tilt, with series where tilt is small.
-    f = np.where(small, 0.5 - tilt**2 / 48.0, np.sin(0.5 * safe) / safe)
-    g = np.where(
-        small,
-        -1.0 / 24.0 + tilt**2 / 960.0,
-        (0.5 * safe * np.cos(0.5 * safe) - np.sin(0.5 * safe)) / safe**3,
-    )
-    eye = np.eye(2)
-    # d n_xy / d v_j = f e_j + g v v_j ; d n_z / d v_j = -f v_j / 2
-    dn_xy = f[..., None, None] * eye + g[..., None, None] * v[..., :, None] * v[..., None, :]
-    dn_z = -0.5 * f[..., None] * v
-    dn = np.concatenate([dn_xy, dn_z[..., None, :]], axis=-2)  # (..., coord, j)
-    f_v = np.einsum("...ic,...cj->...ij", mid, dn) - fk.plunge[..., None, None] * dn_z[..., None, :]
-    f_p = np.broadcast_to(-geometry.l * fk.normal[..., 2:3], f_v.shape[:-1])[..., None]
-    return np.concatenate([f_v, f_p], axis=-1)
-
-
 def condition_number(geometry: Geometry, base_angles: ArrayLike) -> NDArray[np.float64]:
     """Condition number of the pointing Jacobian; ``inf`` at a singularity.
 
@@ -1316,21 +1371,7 @@ def condition_number(geometry: Geometry, base_angles: ArrayLike) -> NDArray[np.f
     ndarray, shape (...)
         ``>= 1``; ``inf`` where singular, ``nan`` where no pose exists.
     """
-    theta = _as_poses("base_angles", base_angles)
-    fk, f_theta, mid = _constraint_partials(geometry, theta)
-    f_y = _tilt_vector_partials(geometry, fk, mid)
-    # J = -F_y^{-1} diag(F_theta) has the condition number of diag(1/F_theta) F_y.
-    zero = np.abs(f_theta) <= 1e-14 * geometry.l
-    with np.errstate(invalid="ignore", divide="ignore"):
-        inverse_jacobian = f_y / np.where(zero, np.nan, f_theta)[..., None]
-    finite = np.all(np.isfinite(inverse_jacobian), axis=(-2, -1))
-    singular_values = np.linalg.svd(
-        np.where(finite[..., None, None], inverse_jacobian, 0.0), compute_uv=False
-    )
-    with np.errstate(invalid="ignore", divide="ignore"):
-        cond = singular_values[..., 0] / singular_values[..., -1]
-    cond = np.where(finite & (singular_values[..., -1] > 0.0), cond, np.inf)
-    return np.where(fk.valid, cond, np.nan)
+    return singularity_measures(geometry, base_angles)[1]
 
 
 # --------------------------------------------------------------------------------------

@@ -46,6 +46,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from canfield_ros.kinematics import (
+    singularity_measures,
     ARM_COUNT,
     Failure,
     Geometry,
@@ -405,73 +406,6 @@ class _Brake:
         rate = np.where(moving, self.velocity - signed * tau, 0.0)
         accel = np.where(moving, -signed, 0.0)
         return offset, rate, accel
-
-
-# --------------------------------------------------------------------------------------
-# Singularity measures on known poses
-# --------------------------------------------------------------------------------------
-
-_U = np.array([[1.0, 0.0, 0.0], [-0.5, math.sqrt(3.0) / 2.0, 0.0], [-0.5, -math.sqrt(3.0) / 2.0, 0.0]])
-_EYE2 = np.eye(2)
-
-
-def _singularity_metrics(
-    geometry: Geometry, base_angles: NDArray[np.float64], poses: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Per-arm reach margin and condition number of base angles whose pose is known.
-
-    The same quantities as :func:`kinematics.reach_margin` and
-    :func:`kinematics.condition_number` (the tests check that they agree), computed from the
-    already known ``(tilt, azimuth, plunge)`` instead of running the forward kinematics
-    again: on the command path every array operation counts.
-
-    Parameters
-    ----------
-    geometry : Geometry
-    base_angles : ndarray, shape (N, 3)
-        rad.
-    poses : ndarray, shape (N, 3)
-        ``(tilt, azimuth, plunge)`` of each row, finite.
-
-    Returns
-    -------
-    margin : ndarray, shape (N, 3)
-        rad, 0 at full reach.
-    cond : ndarray, shape (N,)
-        ``>= 1``, ``inf`` where singular.
-    """
-    r, l = geometry.r, geometry.l
-    tilt, azimuth, plunge = poses[:, 0], poses[:, 1], poses[:, 2]
-    half = 0.5 * tilt
-    sin_half, n_z = np.sin(half), np.cos(half)
-    cos_az, sin_az = np.cos(azimuth), np.sin(azimuth)
-    normal_xy = np.stack([sin_half * cos_az, sin_half * sin_az], axis=-1)
-    along = normal_xy @ _U[:, :2].T  # A_i = n.u_i, (N, 3)
-    n_z3 = n_z[:, None]
-    sine = ((plunge * n_z)[:, None] - along * r) / (l * np.hypot(along, n_z3))
-    margin = np.arccos(np.clip(np.abs(sine), 0.0, 1.0))
-    cos_t, sin_t = np.cos(base_angles), np.sin(base_angles)
-    f_theta = l * (sin_t * along + cos_t * n_z3)
-    # Partials of the constraints with respect to the tilt vector v = tilt (cos az, sin az).
-    small = tilt < 1e-3
-    safe = np.where(small, 1.0, tilt)
-    f = np.where(small, 0.5 - tilt**2 / 48.0, np.sin(0.5 * safe) / safe)
-    g = np.where(small, -1.0 / 24.0 + tilt**2 / 960.0, (0.5 * safe * np.cos(0.5 * safe) - np.sin(0.5 * safe)) / safe**3)
-    v = tilt[:, None] * np.stack([cos_az, sin_az], axis=-1)
-    dn_xy = f[:, None, None] * _EYE2 + g[:, None, None] * v[:, :, None] * v[:, None, :]
-    dn_z = -0.5 * f[:, None] * v
-    radial = r - l * cos_t
-    height = l * sin_t
-    f_v = (radial[:, :, None] * _U[None, :, :2]) @ dn_xy + (height - plunge[:, None])[:, :, None] * dn_z[:, None, :]
-    f_p = np.broadcast_to((-l * n_z)[:, None, None], (tilt.size, 3, 1))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inverse_jacobian = np.concatenate([f_v, f_p], axis=-1) / f_theta[:, :, None]
-    finite = np.all(np.isfinite(inverse_jacobian), axis=(-2, -1))
-    singular_values = np.linalg.svd(np.where(finite[:, None, None], inverse_jacobian, 0.0), compute_uv=False)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        cond = singular_values[:, 0] / singular_values[:, -1]
-    cond = np.where(finite & (singular_values[:, -1] > 0.0), cond, np.inf)
-    return margin, cond
 
 
 # --------------------------------------------------------------------------------------
@@ -864,7 +798,7 @@ class MotionPlanner:
         if np.any(steep):
             k = pick(steep)
             return (k, f"motion reaches tilt {float(poses[k, 0]):.4f} rad above max_tilt {settings.max_tilt:.4f} rad"), nan, nan
-        margin, cond = _singularity_metrics(settings.geometry, q, poses)
+        margin, cond = singularity_measures(settings.geometry, q, poses)
         floor = np.full(q.shape[0], settings.min_reach_margin)
         ceiling = np.full(q.shape[0], settings.max_condition_number)
         if from_start:

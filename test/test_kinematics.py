@@ -294,6 +294,25 @@ def test_jacobian_matches_finite_differences():
     assert np.all(np.isnan(kin.pointing_jacobian(GEOMETRY, [2.0, 2.0, 2.0])))
 
 
+def test_condition_number_is_that_of_the_tilt_vector_jacobian():
+    rng = np.random.default_rng(9)
+    theta = rng.uniform(1.8, 2.7, size=(20, 3))
+
+    def coordinates(t):
+        pose = kin.pointing_from_base_angles(GEOMETRY, t)
+        return np.stack([pose[..., 0] * np.cos(pose[..., 1]), pose[..., 0] * np.sin(pose[..., 1]),
+                         pose[..., 2] / GEOMETRY.l], axis=-1)
+
+    step = 1e-6
+    numeric = np.stack([(coordinates(theta + step * e) - coordinates(theta - step * e)) / (2 * step)
+                        for e in np.eye(3)], axis=-1)
+    np.testing.assert_allclose(kin.condition_number(GEOMETRY, theta), np.linalg.cond(numeric),
+                               rtol=1e-5)
+    margin, cond = kin.singularity_measures(GEOMETRY, theta, kin.pointing_from_base_angles(GEOMETRY, theta))
+    np.testing.assert_allclose(cond, kin.condition_number(GEOMETRY, theta), rtol=1e-12)
+    np.testing.assert_allclose(margin, kin.reach_margin(GEOMETRY, theta), atol=1e-12)
+
+
 def test_condition_number_grows_toward_full_reach():
     values = [kin.condition_number(GEOMETRY, [math.pi / 2 + e] * 3) for e in (0.3, 0.1, 0.01, 0.001)]
     assert all(a < b for a, b in zip(values, values[1:]))

@@ -22,6 +22,7 @@ from canfield_ros.kinematics import (
     direction_from_tilt_azimuth,
     forward_kinematics,
     reach_margin,
+    singularity_measures,
 )
 from canfield_ros.motion_planner import (
     CommandRejected,
@@ -29,7 +30,6 @@ from canfield_ros.motion_planner import (
     MotionState,
     PlannerSettings,
     Trajectory,
-    _singularity_metrics,
 )
 from canfield_ros.setpoint_stream import Trajectory as BridgeTrajectory
 from canfield_ros.workspace import pointing_with_stuck_motor
@@ -128,7 +128,7 @@ def test_singularity_metrics_equal_the_core(poses):
     if not np.any(keep):
         return
     q, poses = ik.base_angles[keep], poses[keep]
-    margin, cond = _singularity_metrics(GEOMETRY, q, poses)
+    margin, cond = singularity_measures(GEOMETRY, q, poses)
     np.testing.assert_allclose(margin, reach_margin(GEOMETRY, q), atol=1e-9)
     np.testing.assert_allclose(cond, condition_number(GEOMETRY, q), rtol=1e-7)
 
@@ -137,7 +137,7 @@ def test_singularity_metrics_at_full_reach_and_tilt_zero():
     # Arm 1 at full reach: the plunge where its two roots merge, tilt 0.
     pose = np.array([[0.0, 0.0, 0.09]])
     q = base_angles_from_pointing(GEOMETRY, pose).base_angles
-    margin, cond = _singularity_metrics(GEOMETRY, q, pose)
+    margin, cond = singularity_measures(GEOMETRY, q, pose)
     np.testing.assert_allclose(cond, condition_number(GEOMETRY, q), rtol=1e-9)
     np.testing.assert_allclose(margin, reach_margin(GEOMETRY, q), atol=1e-12)
 
