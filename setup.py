@@ -15,8 +15,10 @@ package_name = 'canfield_ros'
 CONSOLE_SCRIPTS = [
     'canfield-kin = canfield_ros.cli:main',
     'canfield-demo = canfield_ros.demo:main',
+    'can_bridge = canfield_ros.can_bridge:main',
     'controller = canfield_ros.controller:main',
     'drive_sim = canfield_ros.drive_sim:main',
+    'fault_monitor = canfield_ros.fault_monitor:main',
 ]
 
 setup(

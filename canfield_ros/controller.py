@@ -513,42 +513,48 @@ class ControllerNode(Node):
                 frame, stamp, settings.geometry.l))
 
     def _on_fault(self, message: DiagnosticStatus) -> None:
-        """Degraded mode from the fault monitor: ERROR = motor stuck, OK = cleared."""
+        """Degraded mode from the fault monitor: ERROR = motors stuck, OK = none stuck.
+
+        The message carries the whole current fault state (``stuck_motors`` and
+        ``stuck_angles``, or ``motor`` and ``stuck_angle`` for one motor), so the planner's
+        set of stuck motors is replaced by it; a republished, unchanged state (e.g. from a
+        restarted monitor) changes nothing.
+        """
         values = {pair.key: pair.value for pair in message.values}
         level = message.level[0] if isinstance(message.level, bytes) else int(message.level)
         try:
-            motor = int(values["motor"]) if "motor" in values else None
-            if motor is not None and not 1 <= motor <= 3:
-                raise ValueError(f"motor must be 1, 2 or 3, got {values['motor']!r}")
-            if level == DiagnosticStatus.ERROR[0]:
-                if motor is None or "stuck_angle" not in values:
-                    raise ValueError(f"a stall needs 'motor' and 'stuck_angle', got keys {sorted(values)}")
-                angle = float(values["stuck_angle"])
-                self._planner.set_stuck_motor(motor, angle)
-            elif level == DiagnosticStatus.OK[0]:
-                self._planner.clear_stuck_motor(motor)
-            else:
-                return
+            stuck = _stuck_motors_from_fault(values, level)
         except ValueError as error:
             self.get_logger().error(f"ignoring malformed fault message: {error}", throttle_duration_sec=5.0)
             return
+        if stuck is None:
+            return  # WARN/STALE: not a change of the fault state
+        previous = self._planner.stuck_motors
+        if stuck == previous:
+            return
+        self._planner.clear_stuck_motor()
+        for motor, angle in stuck.items():
+            self._planner.set_stuck_motor(motor, angle)
         cause = values.get("cause", "")
-        if level == DiagnosticStatus.ERROR[0]:
-            self.get_logger().error(
-                f"motor {motor} stuck at {values['stuck_angle']} rad ({cause}): degraded mode")
+        described = ", ".join(f"motor {m} at {a:.4f} rad" for m, a in sorted(stuck.items()))
+        if set(stuck) - set(previous):
+            self.get_logger().error(f"stuck: {described} ({cause}): {self.mode} mode")
             self._hold_after_fault()
             self._last_status = {"last_command": "fault", "result": "degraded",
-                                 "reason": f"motor {motor} stuck at {float(values['stuck_angle']):.4f} rad ({cause})"}
-            self._publish_status(DiagnosticStatus.ERROR, f"{self.mode}: motor {motor} stuck ({cause})")
+                                 "reason": f"stuck: {described} ({cause})"}
+            self._publish_status(DiagnosticStatus.ERROR, f"{self.mode}: {described} stuck ({cause})")
         else:
-            # Back to normal from the measured position: the next plan starts there.
+            # Fewer stuck motors: replan from the measured position, never from a stale plan.
             self._plan = None
             if self._enabled and self._measured is not None:
                 self._publish_plan_from_measured()
-            self._last_status = {"last_command": "fault cleared", "result": "normal" if not self._planner.stuck_motors else "degraded",
-                                 "reason": f"motor {motor if motor is not None else 'all'} cleared"}
-            self.get_logger().info(f"fault cleared for motor {motor if motor is not None else 'all'}")
-            self._publish_status(DiagnosticStatus.OK, f"{self.mode}: fault cleared")
+            cleared = ", ".join(str(m) for m in sorted(set(previous) - set(stuck)))
+            self._last_status = {"last_command": "fault cleared",
+                                 "result": "normal" if not stuck else "degraded",
+                                 "reason": f"motor {cleared} cleared"}
+            self.get_logger().info(f"fault cleared for motor {cleared}: {self.mode} mode")
+            level_now = DiagnosticStatus.OK if not stuck else DiagnosticStatus.ERROR
+            self._publish_status(level_now, f"{self.mode}: motor {cleared} cleared")
 
     def _hold_after_fault(self) -> None:
         """Brake the healthy motors and pin the stuck one where it is."""
@@ -636,6 +642,41 @@ class ControllerNode(Node):
 
 def _fmt(values: Any) -> str:
     return "[" + ", ".join(f"{float(v):.6g}" for v in np.asarray(values, dtype=float).reshape(-1)) + "]"
+
+
+
+def _stuck_motors_from_fault(values: dict[str, str], level: int) -> dict[int, float] | None:
+    """Stuck motors and angles from a ``fault`` status; None for WARN or STALE.
+
+    Raises
+    ------
+    ValueError
+        A stall without motor or angle, a bad motor number or a non-finite angle.
+    """
+    if level == DiagnosticStatus.OK[0]:
+        return {}
+    if level != DiagnosticStatus.ERROR[0]:
+        return None
+    if values.get("stuck_motors", "").strip():
+        motors = [m.strip() for m in values["stuck_motors"].split(",")]
+        angles = [a.strip() for a in values.get("stuck_angles", "").split(",")]
+    elif values.get("motor", "").strip() and "stuck_angle" in values:
+        motors, angles = [values["motor"]], [values["stuck_angle"]]
+    else:
+        raise ValueError(f"a stall needs 'stuck_motors' and 'stuck_angles' (or 'motor' and "
+                         f"'stuck_angle'), got keys {sorted(values)}")
+    if len(motors) != len(angles):
+        raise ValueError(f"stuck_motors {motors!r} and stuck_angles {angles!r} differ in length")
+    stuck: dict[int, float] = {}
+    for motor_text, angle_text in zip(motors, angles):
+        motor = int(motor_text)
+        if not 1 <= motor <= 3:
+            raise ValueError(f"motor must be 1, 2 or 3, got {motor_text!r}")
+        angle = float(angle_text)
+        if not math.isfinite(angle):
+            raise ValueError(f"stuck angle of motor {motor} must be finite, got {angle_text!r}")
+        stuck[motor] = angle
+    return stuck
 
 
 def main(args: list[str] | None = None) -> None:

@@ -1,14 +1,21 @@
-"""``canfield-demo``: the project's main job.
+"""``canfield-demo``: the project's main job, the whole system in simulation.
 
-Today it answers the seed paper's question (``--paper``, the default): the reduced
-workspace for a motor stuck at 80, 100, 120, 140 and 160 degrees, as PNG figures and a
-text table.
+Starts the drive simulator on a virtual CAN bus, the CAN bridge, the controller and the
+fault monitor in one process and runs the failure scenario: enable, home, point in every
+command scheme, block one motor mid-slew, detect it, publish the reduced workspace, keep
+pointing with two motors, recover, home. Prints a short report and writes PNG figures
+(and ``--report FILE.json``).
+
+``--idle`` starts the same system and runs until interrupted, for the ``ros2`` command
+line. ``--paper`` instead answers the seed paper's question with the kinematics alone:
+the reduced workspace for a motor stuck at 80, 100, 120, 140 and 160 degrees.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -22,28 +29,30 @@ from canfield_ros.workspace_study import (
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="canfield-demo", description=__doc__)
-    parser.add_argument("--paper", action="store_true",
-                        help="the reduced-workspace study of the seed paper (the default)")
-    parser.add_argument("--config", help="ROS parameter YAML with geometry and limits")
+    parser = argparse.ArgumentParser(prog="canfield-demo", description=__doc__.split("\n\n")[0])
+    mode = parser.add_mutually_exclusive_group()
+    mode.add_argument("--paper", action="store_true",
+                      help="only the seed paper's reduced-workspace study (no ROS)")
+    mode.add_argument("--idle", action="store_true",
+                      help="start the system and run until interrupted (for the ros2 CLI)")
     parser.add_argument("--out", default="out/demo", help="folder for figures (default out/demo)")
-    parser.add_argument("--motor", type=int, default=1, help="stuck motor 1, 2 or 3")
+    parser.add_argument("--report", help="write the figures of the run as JSON to this file")
+    parser.add_argument("--motor", type=int, default=2, choices=(1, 2, 3),
+                        help="the motor that gets blocked (default 2)")
+    parser.add_argument("--angle", type=float,
+                        help="base angle where it jams, degrees (default: mid-slew)")
+    parser.add_argument("--reported", action="store_true",
+                        help="the drive reports the blockage (EMCY 0x7121); default silent")
+    parser.add_argument("--seed", type=int, default=7, help="seed of the degraded targets")
     parser.add_argument("--angles", type=float, nargs="+", default=list(PAPER_STUCK_ANGLES_DEG),
-                        help="stuck angles in degrees")
-    parser.add_argument("--report", help="write the figures as JSON to this file")
+                        help="--paper: stuck angles in degrees")
+    parser.add_argument("--config", help="--paper: ROS parameter YAML with geometry and limits")
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Console-script entry point; returns the exit code."""
-    parser = _parser()
-    args = parser.parse_args(argv)
-    try:
-        geometry, limits = load_geometry_and_limits(args.config)
-        result = run_workspace_study(geometry, limits, Path(args.out), args.motor, args.angles)
-    except (ValueError, OSError) as error:
-        sys.stderr.write(f"canfield-demo: error: {error}\n")
-        return 2
+def _paper(args: argparse.Namespace) -> int:
+    geometry, limits = load_geometry_and_limits(args.config)
+    result = run_workspace_study(geometry, limits, Path(args.out), args.motor, args.angles)
     sys.stdout.write(format_study(result, geometry, limits) + "\n")
     if args.report:
         report = {
@@ -55,6 +64,105 @@ def main(argv: Sequence[str] | None = None) -> int:
         Path(args.report).parent.mkdir(parents=True, exist_ok=True)
         Path(args.report).write_text(json.dumps(report, indent=2))
     return 0
+
+
+def _system(args: argparse.Namespace) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    from canfield_ros.bringup import CanfieldSystem
+    from canfield_ros.scenario import ScenarioClient, ScenarioOptions, run_failure_scenario
+
+    rclpy.init()
+    system = CanfieldSystem()
+    try:
+        if args.idle:
+            sys.stdout.write("canfield-demo: system running in /canfield (Ctrl-C to stop)\n")
+            sys.stdout.flush()
+            try:
+                system.spin_forever()
+            except (KeyboardInterrupt, ExternalShutdownException):
+                pass
+            return 0
+        client = ScenarioClient()
+        system.add_node(client)
+        system.start()
+        options = ScenarioOptions(
+            stuck_motor=args.motor,
+            stuck_angle=None if args.angle is None else math.radians(args.angle),
+            reported=args.reported,
+            seed=args.seed,
+        )
+
+        def say(line: str) -> None:
+            sys.stdout.write(f"  {line}\n")
+            sys.stdout.flush()
+
+        sys.stdout.write("canfield-demo: the failure scenario\n")
+        report = run_failure_scenario(client, system.drive_sim.simulator, options, say)
+        figures = _figures(args, client, report)
+        _summary(report, figures)
+        if args.report:
+            data = report.as_dict()
+            data["figures"] = [str(path) for path in figures]
+            Path(args.report).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.report).write_text(json.dumps(data, indent=2))
+        return 0
+    except RuntimeError as error:
+        sys.stderr.write(f"canfield-demo: scenario failed: {error}\n")
+        return 1
+    finally:
+        system.shutdown()
+        if rclpy.ok():
+            rclpy.shutdown()
+
+
+def _figures(args: argparse.Namespace, client, report) -> list[Path]:
+    from canfield_ros.plotting import plot_pointing_timeline, plot_reduced_workspace
+    from canfield_ros.workspace import nominal_workspace, reduced_workspace
+
+    geometry, limits = load_geometry_and_limits()
+    out = Path(args.out)
+    reduced = reduced_workspace(geometry, limits, report.stuck_motor, report.stuck_angle)
+    nominal = nominal_workspace(geometry, limits, reduced.grid)
+    return [
+        plot_reduced_workspace(out / "workspace_nominal_vs_reduced.png", geometry, reduced, nominal),
+        plot_pointing_timeline(out / "pointing_timeline.png", client.statuses, client.pointing_log,
+                               report.timeline),
+    ]
+
+
+def _summary(report, figures: Sequence[Path]) -> None:
+    reached = [t for t in report.degraded_targets if t.get("error_rad") is not None]
+    projected = [t for t in reached if t["projected"]]
+    lines = [
+        "report:",
+        f"  stuck motor {report.stuck_motor} at {report.stuck_angle:.4f} rad "
+        f"({math.degrees(report.stuck_angle):.1f} deg); cause: {report.fault_cause}",
+        f"  detection latency {1e3 * report.detection_latency_s:.1f} ms; workspace published "
+        f"{1e3 * report.workspace_latency_s:.1f} ms after detection",
+        f"  reachable fraction of the hemisphere: nominal {100 * report.reachable_fraction_nominal:.1f}%"
+        f", reduced {100 * report.reachable_fraction_reduced:.1f}%",
+        f"  max pointing error at rest in normal mode: {report.max_pointing_error_normal_rad:.2e} rad",
+        f"  degraded mode: {len(reached)} targets executed ({len(projected)} projected onto the "
+        f"reduced workspace), max error "
+        f"{max((t['error_rad'] for t in reached), default=float('nan')):.4f} rad",
+        f"  scenario time {report.duration_s:.1f} s",
+    ]
+    lines += [f"  figure: {path}" for path in figures]
+    sys.stdout.write("\n".join(lines) + "\n")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console-script entry point; returns the exit code."""
+    args = _parser().parse_args(argv)
+    try:
+        if args.paper:
+            return _paper(args)
+        return _system(args)
+    except (ValueError, OSError) as error:
+        sys.stderr.write(f"canfield-demo: error: {error}\n")
+        return 2
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ From the ROS command line, with the simulator running::
     ros2 run canfield_ros drive_sim --ros-args -p can_interface:=udp_multicast
     ros2 param set /canfield/drive_sim fault.blockage "[0, 1, 0]"      # motor 2 blocked
     ros2 param set /canfield/drive_sim fault.heartbeat_loss "[false, false, true]"
-    ros2 service call /canfield/power_cycle_motor1 std_srvs/srv/Trigger
+    ros2 service call /canfield/drive_sim/power_cycle_motor1 std_srvs/srv/Trigger
 """
 from __future__ import annotations
 
@@ -84,7 +84,7 @@ class DriveSimulatorConfig:
 
     node_ids: tuple[int, ...] = (1, 2, 3)
     units: tuple[MotorUnits, ...] = field(
-        default_factory=lambda: (MotorUnits(4096, 100.0, 1, 0.0),) * 3)
+        default_factory=lambda: (MotorUnits(1048576, 100.0, 1, 0.0),) * 3)
     model: MotorModelParameters = field(default_factory=MotorModelParameters)
     initial_angles: tuple[float, ...] = (2.0, 2.0, 2.0)
     master_node_id: int = DEFAULT_MASTER_NODE_ID
@@ -489,8 +489,8 @@ class DriveSimulatorNode(Node):
         self.add_post_set_parameters_callback(self._apply_parameters)
         self.simulator.start()
         self._apply_fault_parameters([self.get_parameter(name) for name in self._fault_names])
-        self._services = [
-            self.create_service(Trigger, f'power_cycle_motor{i + 1}',
+        self._power_cycle_services = [
+            self.create_service(Trigger, f'~/power_cycle_motor{i + 1}',
                                 self._make_power_cycle_callback(i + 1))
             for i in range(count)]
         self._ground_truth_publisher = None
@@ -520,7 +520,7 @@ class DriveSimulatorNode(Node):
                                                    'first (1..127)'))
         declare('joint_names', ['theta1', 'theta2', 'theta3'], _descriptor(
             'Joint names of the ground truth, motor 1 first'))
-        declare('counts_per_rev', [4096, 4096, 4096], _descriptor(
+        declare('counts_per_rev', [1048576, 1048576, 1048576], _descriptor(
             'Encoder counts per motor revolution, per motor'))
         declare('gear_ratio', [100.0, 100.0, 100.0], _descriptor(
             'Motor revolutions per joint revolution, per motor'))

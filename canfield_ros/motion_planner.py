@@ -518,6 +518,10 @@ def _uniform_derivative(values: NDArray[np.float64], step: float) -> NDArray[np.
     return out
 
 
+_PROJECTION_CLEARANCE = 0.01
+"""Extra distance (rad) from the thresholds for a projected degraded-mode direction."""
+
+
 def _slerp(start: NDArray[np.float64], end: NDArray[np.float64], s: NDArray[np.float64]) -> NDArray[np.float64]:
     """Great-circle interpolation between unit vectors, uniform in arc length (N, 3)."""
     angle = float(np.arccos(np.clip(start @ end, -1.0, 1.0)))
@@ -994,7 +998,14 @@ class MotionPlanner:
     ) -> Plan:
         settings = self._settings
         (motor, angle), = self._stuck.items()
-        nearest = nearest_reachable_direction(settings.geometry, settings.limits, motor, angle, direction)
+        # Project onto the part of the reduced workspace that the path checks accept:
+        # inside max_tilt and clear of the full-reach boundary by a little more than the
+        # reach-margin threshold.
+        nearest = nearest_reachable_direction(
+            settings.geometry, settings.limits, motor, angle, direction,
+            min_reach_margin=settings.min_reach_margin + _PROJECTION_CLEARANCE,
+            max_tilt=settings.max_tilt - _PROJECTION_CLEARANCE,
+        )
         if nearest is None:
             raise CommandRejected(f"degraded mode: with motor {motor} stuck at {angle:.4f} rad no direction is reachable")
         executed, error = np.asarray(nearest[0], dtype=float), float(nearest[1])

@@ -13,7 +13,7 @@ import numpy as np
 from canfield_ros.kinematics import Geometry, Limits, forward_kinematics
 from canfield_ros.workspace import NominalWorkspace, ReducedWorkspace
 
-__all__ = ["plot_reduced_workspace", "plot_workspace_panels"]
+__all__ = ["plot_pointing_timeline", "plot_reduced_workspace", "plot_workspace_panels"]
 
 
 def _pyplot():
@@ -131,6 +131,63 @@ def plot_workspace_panels(
         f"{np.degrees(limits.lower.min()):.0f}-{np.degrees(limits.upper.max()):.0f} deg",
         fontsize=10,
     )
+    figure.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=100)
+    plt.close(figure)
+    return path
+
+
+def plot_pointing_timeline(
+    path: str | Path,
+    statuses: Sequence[tuple[float, object]],
+    pointing_log: Sequence[tuple[float, float, float, float]],
+    timeline: dict[str, float],
+) -> Path:
+    """Commanded against achieved pointing over time, with the fault marked.
+
+    Parameters
+    ----------
+    path : str or Path
+        Output PNG.
+    statuses : sequence of (time, diagnostic_msgs/DiagnosticStatus)
+        The controller's status messages (accepted commands carry ``target_pointing``).
+    pointing_log : sequence of (time, tilt, azimuth, plunge)
+        Measured pointing (``state/pointing``).
+    timeline : dict
+        ``onset`` and ``detected`` times, same clock as the logs (s).
+    """
+    plt = _pyplot()
+    log = np.asarray(pointing_log, dtype=float).reshape(-1, 4)
+    figure, axes = plt.subplots(3, 1, figsize=(10, 6.5), sharex=True)
+    labels = ("tilt [rad]", "azimuth [rad]", "plunge [m]")
+    commanded_t, commanded = [], []
+    for stamp, status in statuses:
+        values = {item.key: item.value for item in status.values}
+        if values.get("result") == "accepted" and "target_pointing" in values:
+            try:
+                target = [float(v) for v in values["target_pointing"].strip("[]").split(",")]
+            except ValueError:
+                continue
+            commanded_t.append(stamp)
+            commanded.append(target)
+    start = log[0, 0] if log.size else min(timeline.values(), default=0.0)
+    for index, axis in enumerate(axes):
+        if log.size:
+            axis.plot(log[:, 0] - start, log[:, index + 1], color="tab:blue", lw=1.2,
+                      label="achieved (measured)")
+        if commanded:
+            axis.step(np.asarray(commanded_t) - start, np.asarray(commanded)[:, index], where="post",
+                      color="tab:orange", lw=1.0, ls="--", label="commanded target")
+        for key, color in (("onset", "tab:red"), ("detected", "black")):
+            if key in timeline:
+                axis.axvline(timeline[key] - start, color=color, lw=0.8,
+                             label={"onset": "blockage", "detected": "fault detected"}[key])
+        axis.set_ylabel(labels[index])
+    axes[0].legend(loc="upper right", fontsize=7)
+    axes[-1].set_xlabel("time [s]")
+    figure.suptitle("Commanded against achieved pointing (motor blocked at the red line)", fontsize=10)
     figure.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

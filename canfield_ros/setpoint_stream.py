@@ -323,6 +323,17 @@ def braking_velocity(distance: npt.ArrayLike, max_acceleration: npt.ArrayLike,
     return (m + f) * a_dt
 
 
+def _braking_speed(distance: float, max_acceleration: float, period: float) -> float:
+    """Scalar :func:`braking_velocity`."""
+    if distance <= 0.0:
+        return 0.0
+    a_dt = max_acceleration * period
+    u = distance / (a_dt * period)
+    m = math.floor((math.sqrt(1.0 + 8.0 * u) - 1.0) / 2.0)
+    f = min(max(u / (m + 1.0) - m / 2.0, 0.0), 1.0)
+    return (m + f) * a_dt
+
+
 class SetpointStream:
     """Per-SYNC setpoint generator under velocity, acceleration and position limits.
 
@@ -349,6 +360,7 @@ class SetpointStream:
         self._limits = limits
         self._period = self._checked_period(period)
         self._position = np.full(NUM_MOTORS, np.nan)
+        self._initialized = False
         self._velocity = np.zeros(NUM_MOTORS)
         self._hold: np.ndarray | None = None
         self._trajectory: Trajectory | None = None
@@ -381,7 +393,7 @@ class SetpointStream:
     @property
     def initialized(self) -> bool:
         """True once every motor's setpoint is known (after :meth:`reset`)."""
-        return bool(np.all(np.isfinite(self._position)))
+        return self._initialized
 
     @property
     def position(self) -> np.ndarray:
@@ -426,6 +438,7 @@ class SetpointStream:
         """
         position = _as_vector('measured position', measured)
         self._position = position.copy()
+        self._initialized = True
         self._velocity = np.zeros(NUM_MOTORS)
         self._hold = position.copy()
         self._trajectory = None
@@ -452,6 +465,8 @@ class SetpointStream:
                              'is not finite')
         self._position[motor] = measured
         self._velocity[motor] = 0.0
+        if not self._initialized:
+            self._initialized = all(math.isfinite(x) for x in self._position)
         if self._hold is not None and not math.isfinite(self._hold[motor]):
             self._hold[motor] = measured
 
@@ -588,28 +603,36 @@ class SetpointStream:
         if previous_goal is None or abs(self._last_goal_time - (t - dt)) > 1e-6 * dt:
             previous_goal = self.goal_at(t - dt)
         self._last_goal, self._last_goal_time = goal, t
-        goal_velocity = (goal - previous_goal) / dt
-        p, v_prev = self._position, self._velocity
-        # Lag beyond what the goal's own motion covers this step.
-        lag = goal - p - goal_velocity * dt
-        correction = np.sign(lag) * np.minimum(np.abs(lag) / dt,
-                                               braking_velocity(np.abs(lag),
-                                                                limits.max_acceleration, dt))
-        velocity = goal_velocity + correction
-        # Never faster than allowed, and always able to stop before a motor limit.
-        high = np.minimum(limits.max_velocity,
-                          braking_velocity(limits.upper - p, limits.max_acceleration, dt))
-        low = np.maximum(-limits.max_velocity,
-                         -braking_velocity(p - limits.lower, limits.max_acceleration, dt))
-        velocity = np.clip(velocity, low, high)
-        dv = limits.max_acceleration * dt
-        velocity = np.clip(velocity, v_prev - dv, v_prev + dv)
-        # A stream at rest on its goal stays bit-exact there (no drift from rounding).
-        settled = (np.abs(goal - p) <= 1e-12) & (np.abs(velocity) <= 1e-12)
-        velocity = np.where(settled, 0.0, velocity)
-        self._position = np.where(settled, goal, p + velocity * dt)
-        self._velocity = velocity
+        # Per motor in plain floats: this runs in the SYNC thread every cycle, and numpy's
+        # per-call overhead on 3-vectors costs more than the arithmetic.
+        lower, upper = limits.lower, limits.upper
+        v_max, a_max = limits.max_velocity, limits.max_acceleration
+        positions = [0.0] * NUM_MOTORS
+        velocities = [0.0] * NUM_MOTORS
+        all_settled = True
+        for i in range(NUM_MOTORS):
+            g, p, v_prev = float(goal[i]), float(self._position[i]), float(self._velocity[i])
+            a, vm = float(a_max[i]), float(v_max[i])
+            goal_velocity = (g - float(previous_goal[i])) / dt
+            # Lag beyond what the goal's own motion covers this step.
+            lag = g - p - goal_velocity * dt
+            correction = min(abs(lag) / dt, _braking_speed(abs(lag), a, dt))
+            velocity = goal_velocity + math.copysign(correction, lag)
+            # Never faster than allowed, and always able to stop before a motor limit.
+            high = min(vm, _braking_speed(float(upper[i]) - p, a, dt))
+            low = max(-vm, -_braking_speed(p - float(lower[i]), a, dt))
+            velocity = min(max(velocity, low), high)
+            dv = a * dt
+            velocity = min(max(velocity, v_prev - dv), v_prev + dv)
+            # A stream at rest on its goal stays bit-exact there (no drift from rounding).
+            if abs(g - p) <= 1e-12 and abs(velocity) <= 1e-12:
+                positions[i], velocities[i] = g, 0.0
+            else:
+                positions[i], velocities[i] = p + velocity * dt, velocity
+                all_settled = False
+        self._position = np.array(positions)
+        self._velocity = np.array(velocities)
         if self._trajectory is not None and t >= self._trajectory.end_time + dt \
-                and np.all(settled):
+                and all_settled:
             self._trajectory = None
         return self._position.copy(), self._velocity.copy()

@@ -279,6 +279,7 @@ def pointing_with_stuck_motor(
     stuck_angle: float,
     tilt: ArrayLike,
     azimuth: ArrayLike,
+    min_reach_margin: float = 0.0,
 ) -> StuckMotorSolution:
     """Solve pointing directions with motor ``stuck_motor`` frozen at ``stuck_angle``.
 
@@ -292,6 +293,10 @@ def pointing_with_stuck_motor(
         Its base angle, rad.
     tilt, azimuth : array_like
         Requested direction(s), rad, broadcast together; tilt in ``[0, pi)``.
+    min_reach_margin : float
+        A healthy arm whose reach margin (:func:`~canfield_ros.kinematics.reach_margin`,
+        rad) is below this counts as beyond full reach: keeps answers away from the
+        full-reach singularity on the workspace boundary.
 
     Returns
     -------
@@ -316,6 +321,8 @@ def pointing_with_stuck_motor(
     delta, sine = _arm_sine(geometry, normal, offset)
     with np.errstate(invalid="ignore"):
         reach_failure = ~(np.abs(sine) <= 1.0)
+        if min_reach_margin > 0.0:
+            reach_failure |= np.arccos(np.clip(np.abs(sine), 0.0, 1.0)) < min_reach_margin
     theta = np.pi + delta - np.arcsin(np.clip(sine, -1.0, 1.0))  # knee-out
     failure = np.where(reach_failure, Failure.FULL_REACH, Failure.NONE)
     outside = (theta < limits.lower) | (theta > limits.upper)
@@ -462,6 +469,8 @@ def nearest_reachable_direction(
     stuck_angle: float,
     direction: ArrayLike,
     resolution: float = np.radians(0.01),
+    min_reach_margin: float = 0.0,
+    max_tilt: float = np.pi,
 ) -> tuple[NDArray[np.float64], float] | None:
     """Closest reachable direction on the sphere with one motor stuck.
 
@@ -476,6 +485,11 @@ def nearest_reachable_direction(
         Requested direction, any non-zero length.
     resolution : float
         Angular resolution of the search, rad.
+    min_reach_margin : float
+        Directions where a healthy arm is closer than this to full reach (rad) do not
+        count as reachable (see :func:`pointing_with_stuck_motor`).
+    max_tilt : float
+        Directions tilted more than this (rad) do not count as reachable.
 
     Returns
     -------
@@ -485,13 +499,16 @@ def nearest_reachable_direction(
     """
     tilt, azimuth = tilt_azimuth_from_direction(np.asarray(direction, dtype=float).reshape(3))
     target = direction_from_tilt_azimuth(tilt, azimuth)
-    if tilt < np.pi:
-        exact = pointing_with_stuck_motor(geometry, limits, stuck_motor, stuck_angle, tilt, azimuth)
+    constraints = (min_reach_margin, max_tilt)
+    if tilt < np.pi and tilt <= max_tilt:
+        exact = pointing_with_stuck_motor(geometry, limits, stuck_motor, stuck_angle, tilt, azimuth,
+                                          min_reach_margin)
         if bool(exact.reachable):
             return target, 0.0
-    grid = direction_grid(90, 360, max_tilt=np.radians(179.0))
+    grid = direction_grid(90, 360, max_tilt=min(np.radians(179.0), max_tilt))
     candidates = grid.directions.reshape(-1, 3)
-    best = _best_reachable(geometry, limits, stuck_motor, stuck_angle, candidates, target)
+    best = _best_reachable(geometry, limits, stuck_motor, stuck_angle, candidates, target,
+                           constraints)
     if best is None:
         return None
     step = np.radians(1.0)
@@ -508,7 +525,8 @@ def nearest_reachable_direction(
         ).reshape(-1, 3)
         patch /= np.linalg.norm(patch, axis=-1, keepdims=True)
         patch = patch[patch[:, 2] > -1.0 + 1e-9]
-        refined = _best_reachable(geometry, limits, stuck_motor, stuck_angle, patch, target)
+        refined = _best_reachable(geometry, limits, stuck_motor, stuck_angle, patch, target,
+                                  constraints)
         if refined is not None:
             best = refined
         step /= 5.0
@@ -523,11 +541,13 @@ def _best_reachable(
     stuck_angle: float,
     candidates: NDArray[np.float64],
     target: NDArray[np.float64],
+    constraints: tuple[float, float],
 ) -> NDArray[np.float64] | None:
+    min_reach_margin, max_tilt = constraints
     tilt, azimuth = tilt_azimuth_from_direction(candidates)
-    keep = tilt < np.pi - 1e-9
+    keep = (tilt < np.pi - 1e-9) & (tilt <= max_tilt)
     solved = pointing_with_stuck_motor(
-        geometry, limits, stuck_motor, stuck_angle, tilt[keep], azimuth[keep]
+        geometry, limits, stuck_motor, stuck_angle, tilt[keep], azimuth[keep], min_reach_margin
     )
     if not np.any(solved.reachable):
         return None

@@ -6,7 +6,7 @@
   ros__parameters:
     node_ids: [1, 2, 3]                   # CANopen node id of each drive (1..127)
     joint_names: [theta1, theta2, theta3]
-    counts_per_rev: [4096, 4096, 4096]    # encoder counts per motor revolution
+    counts_per_rev: [1048576, 1048576, 1048576]  # encoder counts per motor revolution (20 bit)
     gear_ratio: [100.0, 100.0, 100.0]     # motor revolutions per joint revolution
     direction: [1, 1, 1]                  # +1: counts increase with θ, -1: decrease
     zero_offset: [0.0, 0.0, 0.0]          # θ at count 0 [rad]

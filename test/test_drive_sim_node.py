@@ -113,7 +113,7 @@ def test_bootup_heartbeats_and_tpdos_on_virtual_bus(virtual_pair):
     assert not master.of(0x181)  # no PDOs before NMT start
     master.send(cp.NMT_COB_ID, cp.encode_nmt(cp.NmtCommand.START))
     feedback = master.sync_cycle({1: (0, None), 2: (0, None), 3: (0, None)})
-    expected = cp.MotorUnits(4096, 100.0).counts_from_angle(2.0)
+    expected = cp.MotorUnits(1048576, 100.0).counts_from_angle(2.0)
     assert feedback == {n: (S.SWITCH_ON_DISABLED, expected) for n in (1, 2, 3)}
     assert master.wait_for(lambda: len(master.of(0x283)) >= 1)
     assert cp.decode_tpdo2(master.of(0x283)[-1]) == (0, 0)
@@ -357,7 +357,7 @@ def test_node_fault_parameters_and_services(ros_context, ros_executor, spin_unti
         assert sim.drive(2).powered and sim.drive(2).nmt_state is cp.NmtState.PRE_OPERATIONAL
 
         node.set_parameters([Parameter('fault.power_off_time', value=0.05)])
-        client = probe.create_client(Trigger, '/canfield/power_cycle_motor3')
+        client = probe.create_client(Trigger, '/canfield/drive_sim/power_cycle_motor3')
         assert client.wait_for_service(timeout_sec=5.0)
         boots = master.of(0x703).count(b'\x00')
         future = client.call_async(Trigger.Request())
@@ -400,7 +400,7 @@ def test_drive_sim_executable_over_udp_multicast(tmp_path):
             process.terminate()
             pytest.fail(f'no heartbeats from the drive_sim process: {process.communicate()[0]}')
         feedback = master.enable()
-        units = cp.MotorUnits(4096, 100.0)
+        units = cp.MotorUnits(1048576, 100.0)
         goal = units.counts_from_angle(2.02)
         for _ in range(40):
             feedback = master.sync_cycle({1: (0x0F, goal), 2: (0x0F, None), 3: (0x0F, None)})

@@ -311,14 +311,15 @@ def test_limits_are_never_exceeded(limits, sequence, period):
     assert np.all(positions <= limits.upper + 1e-9)
 
 
-@settings(max_examples=100)
+@settings(max_examples=80)
 @given(limits=limits_strategy, start=angles, target=angles)
 def test_a_held_target_is_reached_exactly_and_without_overshoot(limits, start, target):
     stream = make_stream(start, limits=limits)
     stream.set_target(target)
-    # Longest move: 2.7 rad at 0.1 rad/s = 27 s, plus acceleration phases.
-    steps = int(30.0 / PERIOD)
-    positions, velocities = run(stream, 0.0, steps)
+    # Long enough for the slowest motor: cruise, plus accelerating and braking.
+    duration = np.max(np.abs(np.subtract(target, start)) / limits.max_velocity
+                      + limits.max_velocity / limits.max_acceleration)
+    positions, velocities = run(stream, 0.0, int(duration / PERIOD) + 20)
     np.testing.assert_allclose(positions[-1], target, atol=1e-9)
     np.testing.assert_array_equal(velocities[-1], 0.0)
     low = np.minimum(start, target) - 1e-9

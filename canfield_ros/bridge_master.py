@@ -1,0 +1,1360 @@
+"""CANopen master of the CAN bridge: SYNC, PDO streaming, drive state, bus health; no ROS.
+
+:class:`BridgeMaster` is everything the bridge node does on the bus, in threads of its
+own, so that ROS callbacks never wait for CAN I/O and CAN timing never waits for ROS:
+
+- a **SYNC thread** with absolute-deadline scheduling (sleep, then a short spin on
+  :func:`time.monotonic`; the deadline advances by exactly one period per cycle, so the
+  rate never drifts; a cycle that would start half a period late or later is counted as
+  missed and skipped, never sent in a burst). Each cycle it sends SYNC, steps the
+  :class:`~canfield_ros.setpoint_stream.SetpointStream`, sends one RPDO1 (controlword +
+  target position) per drive and, when due, the master heartbeat;
+- the **receive thread** of a :class:`~canfield_ros.can_bus.FrameDispatcher`, which
+  decodes TPDO1/TPDO2, EMCY and heartbeat frames of the configured drives into per-drive
+  state, and counts every frame it cannot use by kind (:data:`BAD_FRAME_KINDS`) without
+  acting on it.
+
+Drives are walked through the CiA 402 state machine one transition per cycle
+(:func:`~canfield_ros.canopen_protocol.controlword_toward`). A drive that is not in
+OPERATION ENABLED (or not wanted there) has its setpoint slaved to its measured position,
+so the first target a drive gets when it becomes enabled is where it stands. No RPDO is
+sent to a drive whose position has not been reported yet.
+
+Requests (:meth:`BridgeMaster.enable`, ``disable``, ``halt``, ``recover``) are carried
+out by the SYNC thread between cycles, so a halt reaches every drive in the same cycle;
+the calling thread only waits for the outcome, with a time-out.
+
+A vanished or failing bus (send or receive errors) is reported in :meth:`bus_snapshot`
+and reopened with exponential back-off; drives keep their state and are expected to
+have faulted on the lost master heartbeat (recover them).
+
+Positions are θ_i of ``docs/kinematics-conventions.md`` in radians; time is
+:func:`time.monotonic` seconds throughout.
+"""
+from __future__ import annotations
+
+import collections
+import enum
+import errno
+import logging
+import math
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+import numpy as np
+
+from canfield_ros import canopen_protocol as cp
+from canfield_ros.can_bus import FrameDispatcher, open_bus
+from canfield_ros.setpoint_stream import (JOINT_NAMES, NUM_MOTORS, MotionLimits, SetpointStream,
+                                          Trajectory, make_trajectory, validate_positions)
+
+__all__ = ['BAD_FRAME_KINDS', 'BusState', 'DriveConfig', 'DriveSnapshot', 'BusSnapshot',
+           'CycleSample', 'RequestOutcome', 'BridgeMaster', 'drive_controlword',
+           'frame_bits']
+
+#: Kinds of received frames the master counts as bad and ignores.
+BAD_FRAME_KINDS = (
+    'unknown_id',          # COB-ID outside the predefined connection set
+    'wrong_length',        # a PDO of a configured drive with the wrong data length
+    'malformed_emcy',      # EMCY of a configured drive that is not 8 bytes
+    'malformed_sdo',       # SDO frame for/from a configured drive that does not decode
+    'malformed_heartbeat',  # heartbeat of a configured drive with a bad length or state
+    'invalid_statusword',  # TPDO1 whose statusword encodes no CiA 402 state
+    'foreign_node',        # frames of node ids that are not configured drives
+    'master_conflict',     # SYNC, NMT, RPDO or master heartbeat sent by someone else
+    'unexpected_sdo',      # well-formed SDO traffic the master never asked for
+    'extended_id',         # 29-bit identifiers (the protocol uses 11-bit only)
+    'remote_frame',        # RTR frames
+    'error_frame',         # CAN error frames reported by the interface
+)
+
+_DRIVE_HANDLED_KINDS = {cp.FrameKind.TPDO1, cp.FrameKind.TPDO2, cp.FrameKind.EMCY,
+                        cp.FrameKind.HEARTBEAT, cp.FrameKind.SDO_TX}
+
+# Ring-buffer sizes for timing statistics (about 100 s at 1 kHz).
+_TIMING_SAMPLES = 100_000
+# Spin (instead of sleep) for the last part of a wait: sleep overshoots by ~0.1 ms.
+_SPIN_SECONDS = 0.0003
+# How long before its deadline a cycle is computed (at most a quarter period).
+_COMPUTE_LEAD_SECONDS = 0.0004
+# Consecutive send errors (or seconds of receive errors) after which the bus is lost.
+_SEND_ERRORS_LOST = 20
+_RECEIVE_ERROR_SECONDS = 0.3
+_LOST_ERRNOS = {errno.ENODEV, errno.ENXIO, errno.ENETDOWN, errno.EBADF, errno.ENETUNREACH}
+
+
+class BusState(enum.Enum):
+    """Health of the CAN bus as seen by the master."""
+
+    STOPPED = 'stopped'      # not started, or shut down
+    ACTIVE = 'active'        # open, no recent errors
+    ERROR = 'error'          # open, recent send/receive errors or error frames
+    LOST = 'lost'            # closed after failures; reopening with back-off
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    """One drive on the bus.
+
+    Attributes
+    ----------
+    node_id : int
+        CANopen node id, 1..127.
+    units : canopen_protocol.MotorUnits
+        Counts ↔ θ_i conversion for this motor.
+    """
+
+    node_id: int
+    units: cp.MotorUnits
+
+    def __post_init__(self) -> None:
+        cp.validate_node_id(self.node_id)
+
+
+@dataclass(frozen=True)
+class DriveSnapshot:
+    """What the master knows about one drive, at one instant.
+
+    Positions in radians (θ_i), velocities in rad/s, ages in seconds (``inf`` = never).
+
+    Attributes
+    ----------
+    motor : int
+        0, 1, 2 for motors 1..3.
+    node_id : int
+        CANopen node id.
+    nmt_state : NmtState or None
+        From the last heartbeat.
+    heartbeat_age : float
+        Since the last heartbeat (or boot-up) frame.
+    boot_count : int
+        Boot-up frames seen (reboots, power cycles).
+    statusword : int or None
+        Last statusword (TPDO1).
+    cia402_state : Cia402State or None
+        Decoded from the statusword.
+    pdo_age : float
+        Since the last TPDO1.
+    position, velocity : float
+        Measured θ_i and dθ_i/dt (NaN before the first TPDO).
+    torque_per_mille : int or None
+        Torque actual (0x6077), per mille of the rated torque.
+    position_counts : int or None
+        Position actual (0x6064), counts.
+    last_emcy : Emcy or None
+        Last EMCY received; ``last_emcy_age`` its age.
+    emcy_active : bool
+        The last EMCY reports an error that has not been reset since.
+    enable_requested : bool
+        The master wants the drive in OPERATION ENABLED.
+    enabled : bool
+        Wanted and in OPERATION ENABLED: the drive follows the streamed setpoint.
+    halted : bool
+        The halt bit is being sent.
+    setpoint, setpoint_velocity : float
+        Current setpoint of the stream (rad, rad/s).
+    target_counts : int or None
+        Target position of the last RPDO1, counts.
+    following_error : float
+        Target the drive is working on (sent one cycle earlier) − measured, rad; 0 when
+        not enabled.
+    controlword : int or None
+        Controlword of the last RPDO1.
+    dropped_out : str
+        Why the drive left operation while enabled (fault, reboot), until recover; ''.
+    """
+
+    motor: int
+    node_id: int
+    nmt_state: cp.NmtState | None
+    heartbeat_age: float
+    boot_count: int
+    statusword: int | None
+    cia402_state: cp.Cia402State | None
+    pdo_age: float
+    position: float
+    velocity: float
+    torque_per_mille: int | None
+    position_counts: int | None
+    last_emcy: cp.Emcy | None
+    last_emcy_age: float
+    emcy_active: bool
+    enable_requested: bool
+    enabled: bool
+    halted: bool
+    setpoint: float
+    setpoint_velocity: float
+    target_counts: int | None
+    following_error: float
+    controlword: int | None
+    dropped_out: str = ''
+
+    @property
+    def following_error_bit(self) -> bool:
+        """Statusword bit 13 (CSP following error)."""
+        return self.statusword is not None and bool(self.statusword & cp.SW_FOLLOWING_ERROR)
+
+    @property
+    def faulted(self) -> bool:
+        """The drive reports FAULT or FAULT REACTION ACTIVE."""
+        return self.cia402_state in (cp.Cia402State.FAULT, cp.Cia402State.FAULT_REACTION_ACTIVE)
+
+
+@dataclass(frozen=True)
+class BusSnapshot:
+    """Bus health and traffic counters at one instant.
+
+    Attributes
+    ----------
+    state : BusState
+        ACTIVE, ERROR (recent errors), LOST (reopening) or STOPPED.
+    interface, channel : str
+        The bus.
+    frames_rx, frames_tx : int
+        Frames received (all kinds) and sent.
+    bad_frames : dict of str to int
+        Ignored frames by kind: :data:`BAD_FRAME_KINDS` and ``handler_error``.
+    sync_cycles, missed_syncs : int
+        SYNC cycles run, and cycles skipped because the SYNC thread was late.
+    send_errors, receive_errors : int
+        Errors raised by the bus.
+    reopen_count : int
+        Times the bus was reopened after being lost.
+    last_error : str
+        Text of the last bus error ('' if none).
+    rejected_commands : int
+        Commands refused (bad values, not enabled, halted).
+    """
+
+    state: BusState
+    interface: str
+    channel: str
+    frames_rx: int
+    frames_tx: int
+    bad_frames: dict[str, int]
+    sync_cycles: int
+    missed_syncs: int
+    send_errors: int
+    receive_errors: int
+    reopen_count: int
+    last_error: str
+    rejected_commands: int
+
+
+@dataclass(frozen=True)
+class CycleSample:
+    """State of one SYNC cycle, for publishing; arrays of shape (3,), motors 1..3.
+
+    Attributes
+    ----------
+    cycle : int
+        Number of SYNC cycles run so far, this one included.
+    time : float
+        :func:`time.monotonic` when the cycle was computed, s.
+    measured_position, measured_velocity : numpy.ndarray
+        Latest θ_i (rad) and dθ_i/dt (rad/s) reported by the drives; NaN if none yet.
+    torque_per_mille : numpy.ndarray
+        Torque actual (0x6077), per mille of the rated torque; NaN if none yet.
+    setpoint, setpoint_velocity : numpy.ndarray
+        Target position streamed in this cycle (rad, after rounding to counts) and the
+        setpoint velocity (rad/s); NaN for a drive that got no RPDO.
+    """
+
+    cycle: int
+    time: float
+    measured_position: np.ndarray
+    measured_velocity: np.ndarray
+    torque_per_mille: np.ndarray
+    setpoint: np.ndarray
+    setpoint_velocity: np.ndarray
+
+
+@dataclass(frozen=True)
+class RequestOutcome:
+    """Result of a state-change request."""
+
+    success: bool
+    message: str
+
+
+def drive_controlword(state: cp.Cia402State | None, *, enable: bool, fault_reset: bool,
+                      previous_controlword: int, halt: bool) -> int:
+    """Controlword the master sends a drive this cycle.
+
+    Parameters
+    ----------
+    state : Cia402State or None
+        State the drive reports (None: not reported yet).
+    enable : bool
+        The drive is wanted in OPERATION ENABLED (walk up one step per cycle).
+    fault_reset : bool
+        A fault reset was asked for: in FAULT, make 0→1 edges of bit 7.
+    previous_controlword : int
+        What was sent last (for the edge).
+    halt : bool
+        Set bit 8 (halt).
+
+    Returns
+    -------
+    int
+        Controlword (u16).
+    """
+    if state is None:
+        word = cp.CW_DISABLE_VOLTAGE
+    elif state is cp.Cia402State.FAULT:
+        if fault_reset:
+            word = cp.controlword_toward(state, previous_controlword=previous_controlword)
+        else:
+            word = cp.CW_DISABLE_VOLTAGE
+    elif enable:
+        word = cp.controlword_toward(state, cp.Cia402State.OPERATION_ENABLED,
+                                     previous_controlword=previous_controlword)
+    else:
+        # Disable voltage is legal from every state and ends in SWITCH ON DISABLED.
+        word = cp.CW_DISABLE_VOLTAGE
+    if halt:
+        word |= cp.CW_HALT_BIT
+    return word
+
+
+def frame_bits(data_length: int) -> int:
+    """Worst-case bits on the wire of a standard CAN 2.0A data frame.
+
+    ``44 + 8·n`` frame bits plus worst-case bit stuffing of the 34 + 8·n stuffed bits,
+    plus 3 bits of interframe space.
+
+    Parameters
+    ----------
+    data_length : int
+        Data bytes, 0..8.
+
+    Returns
+    -------
+    int
+        Bits, e.g. 135 for 8 data bytes.
+    """
+    if not 0 <= data_length <= 8:
+        raise ValueError(f'data_length = {data_length!r} must be 0..8')
+    return 44 + 8 * data_length + (34 + 8 * data_length - 1) // 4 + 3
+
+
+class _Throttle:
+    """Lets one message per key through every ``period`` seconds."""
+
+    def __init__(self, period: float = 1.0) -> None:
+        self._period = period
+        self._last: dict[str, float] = {}
+        self._lock = threading.Lock()
+
+    def __call__(self, key: str) -> bool:
+        now = time.monotonic()
+        with self._lock:
+            if now - self._last.get(key, -math.inf) < self._period:
+                return False
+            self._last[key] = now
+            return True
+
+
+def _angle_from_counts(units: cp.MotorUnits, counts: int) -> float:
+    """θ (rad) of ``counts``; the scalar fast path of ``MotorUnits.angle_from_counts``."""
+    return units.zero_offset + counts / units.counts_per_radian
+
+
+def _counts_from_angle(units: cp.MotorUnits, theta: float) -> int:
+    """Counts of θ (rad), rounded; the scalar fast path of ``MotorUnits.counts_from_angle``."""
+    counts = round((theta - units.zero_offset) * units.counts_per_radian)
+    if not cp.INT32_MIN <= counts <= cp.INT32_MAX:
+        raise ValueError(f'theta = {theta!r} rad gives counts outside the i32 range')
+    return counts
+
+
+@dataclass
+class _Drive:
+    """Mutable per-drive state, owned by the master lock."""
+
+    motor: int
+    config: DriveConfig
+    nmt_state: cp.NmtState | None = None
+    heartbeat_time: float = -math.inf
+    boot_count: int = 0
+    statusword: int | None = None
+    cia402_state: cp.Cia402State | None = None
+    pdo_time: float = -math.inf
+    position_counts: int | None = None
+    velocity_counts: int | None = None
+    torque_per_mille: int | None = None
+    last_emcy: cp.Emcy | None = None
+    emcy_time: float = -math.inf
+    emcy_active: bool = False
+    wanted: bool = False
+    reached: bool = False
+    reset_requested: bool = False
+    controlword: int | None = None
+    target_counts: int | None = None
+    previous_setpoint: float = math.nan
+    nmt_start_time: float = -math.inf
+    dropped_out: str = ''
+
+    @property
+    def units(self) -> cp.MotorUnits:
+        return self.config.units
+
+    @property
+    def measured(self) -> float:
+        if self.position_counts is None:
+            return math.nan
+        return _angle_from_counts(self.units, self.position_counts)
+
+    @property
+    def running(self) -> bool:
+        return (self.wanted and self.reached
+                and self.cia402_state is cp.Cia402State.OPERATION_ENABLED)
+
+
+@dataclass
+class _Request:
+    kind: str
+    deadline: float
+    done: threading.Event = field(default_factory=threading.Event)
+    applied: bool = False
+    outcome: RequestOutcome | None = None
+    notes: list[str] = field(default_factory=list)
+
+    def finish(self, success: bool, message: str) -> None:
+        if self.outcome is None:
+            self.outcome = RequestOutcome(success, message)
+            self.done.set()
+
+
+class BridgeMaster:
+    """CANopen master for three CiA 402 drives in cyclic synchronous position mode.
+
+    Parameters
+    ----------
+    interface, channel : str
+        Bus, as for :func:`canfield_ros.can_bus.open_bus`.
+    bitrate : int
+        Nominal bit rate (bit/s); used for the bus-load figure and checked by ``open_bus``.
+    drives : sequence of DriveConfig, length 3
+        Motors 1..3 (θ1..θ3) in order.
+    limits : MotionLimits
+        Motor, velocity and acceleration limits of the setpoint stream.
+    sync_period : float
+        SYNC period, seconds (0.0005..0.1).
+    master_node_id : int
+        Node id whose heartbeat (0x700 + id) the master produces; not one of the drives.
+    master_heartbeat_period : float
+        Seconds between master heartbeats (> 0).
+    following_error_fault : float
+        |setpoint − measured| (rad) beyond which an enabled drive is treated as not
+        following (its setpoint is re-seated on recover).
+    logger : logging.Logger-like or None
+        Receives ``debug/info/warning/error(str)`` calls (an rclpy logger works).
+    bus_factory : callable
+        ``bus_factory(interface, channel, bitrate) -> can.BusABC``; for tests.
+    reopen_backoff : tuple of float
+        First and largest wait (s) between attempts to reopen a lost bus.
+    switch_interval : float or None
+        :meth:`start` lowers the interpreter's thread switch interval
+        (:func:`sys.setswitchinterval`, process-wide) to at most this many seconds, so that
+        the SYNC thread gets the GIL on time; None leaves it alone.
+    """
+
+    def __init__(self, *, interface: str, channel: str, bitrate: int,
+                 drives: Sequence[DriveConfig], limits: MotionLimits, sync_period: float = 0.01,
+                 master_node_id: int = 0x7F, master_heartbeat_period: float = 0.1,
+                 following_error_fault: float = 0.5, logger: Any = None,
+                 bus_factory: Callable[[str, str, int], can.BusABC] = open_bus,
+                 reopen_backoff: tuple[float, float] = (0.1, 5.0),
+                 switch_interval: float | None = 0.0005) -> None:
+        if len(drives) != NUM_MOTORS:
+            raise ValueError(f'drives must list {NUM_MOTORS} drives, got {len(drives)}')
+        node_ids = [d.node_id for d in drives]
+        if len(set(node_ids)) != NUM_MOTORS:
+            raise ValueError(f'drive node ids {node_ids} must be distinct')
+        cp.validate_node_id(master_node_id)
+        if master_node_id in node_ids:
+            raise ValueError(f'master_node_id {master_node_id} is also a drive node id '
+                             f'({node_ids})')
+        if not (isinstance(sync_period, (int, float)) and 0.0005 <= sync_period <= 0.1):
+            raise ValueError(f'sync_period = {sync_period!r} s is outside [0.0005, 0.1]')
+        if not (isinstance(bitrate, int) and bitrate > 0):
+            raise ValueError(f'can_bitrate = {bitrate!r} must be a positive integer (bit/s)')
+        self.interface = interface
+        self.channel = channel
+        self.bitrate = bitrate
+        self.sync_period = float(sync_period)
+        self.master_node_id = master_node_id
+        self.master_heartbeat_period = self._checked_positive(
+            'master_heartbeat_period', master_heartbeat_period)
+        self.following_error_fault = self._checked_positive(
+            'following_error_fault', following_error_fault)
+        self._logger = logger or logging.getLogger(__name__)
+        self._bus_factory = bus_factory
+        self._backoff_first, self._backoff_max = reopen_backoff
+        self._switch_interval = switch_interval
+
+        self._lock = threading.RLock()
+        self._drives = [_Drive(i, d) for i, d in enumerate(drives)]
+        self._drive_by_node = {d.config.node_id: d for d in self._drives}
+        self._stream = SetpointStream(limits, self.sync_period)
+        self._halt = False
+        self._requests: collections.deque[_Request] = collections.deque()
+        self._throttle = _Throttle(1.0)
+
+        self._bus: can.BusABC | None = None
+        self._dispatcher: FrameDispatcher | None = None
+        self._bus_state = BusState.STOPPED
+        self._last_error = ''
+        self._send_errors = 0
+        self._consecutive_send_errors = 0
+        self._receive_errors = 0
+        self._receive_error_since: float | None = None
+        self._reopen_count = 0
+        self._ever_opened = False
+        self._next_reopen = 0.0
+        self._backoff = self._backoff_first
+        self._error_until = 0.0
+        self._error_frames_seen = 0
+
+        self._frames_rx = 0
+        self._frames_tx = 0
+        self._bits_tx = 0
+        self._bits_rx = 0
+        self._bad = collections.Counter({kind: 0 for kind in BAD_FRAME_KINDS})
+        self._rejected_commands = 0
+        self._dispatcher_counts_base: collections.Counter[str] = collections.Counter()
+
+        self._thread: threading.Thread | None = None
+        self._running = False
+        self._cycle = 0
+        self._missed = 0
+        self._next_heartbeat = 0.0
+        self._sync_times = np.full(_TIMING_SAMPLES, np.nan)
+        self._cycle_durations = np.full(_TIMING_SAMPLES, np.nan)
+        self._command_latencies: collections.deque[float] = collections.deque(maxlen=10_000)
+        self._pending_command_time: float | None = None
+        self._cycle_condition = threading.Condition()
+        self._last_sample: CycleSample | None = None
+        self._stopped = threading.Event()
+        self._stopped.set()
+
+    @staticmethod
+    def _checked_positive(name: str, value: float) -> float:
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise ValueError(f'{name} = {value!r} must be a finite number > 0')
+        return float(value)
+
+    # ================================================================== lifetime
+    def start(self) -> None:
+        """Open the bus, start receiving and start the SYNC thread.
+
+        A bus that cannot be opened now is reported as LOST and retried by the SYNC
+        thread with back-off.
+        """
+        if self._thread is not None:
+            raise RuntimeError('BridgeMaster already started')
+        if self._switch_interval is not None and sys.getswitchinterval() > self._switch_interval:
+            # With CPython's default 5 ms switch interval, other busy threads of the
+            # process (executors, a simulator, the receive thread) can keep the GIL from
+            # the SYNC thread for several periods; a shorter interval bounds that wait.
+            sys.setswitchinterval(self._switch_interval)
+        self._running = True
+        self._stopped.clear()
+        self._try_open_bus()
+        self._thread = threading.Thread(target=self._sync_loop, name='canfield-sync',
+                                        daemon=True)
+        self._thread.start()
+
+    def stop(self, halt_time: float = 0.5, disable_time: float = 0.5) -> None:
+        """Halt, then disable every drive, then stop SYNC, heartbeat, receiving and the bus.
+
+        Idempotent.
+
+        Parameters
+        ----------
+        halt_time : float
+            Longest wait (s) for the drives to stand still after the halt.
+        disable_time : float
+            Longest wait (s) for the drives to leave OPERATION ENABLED.
+        """
+        thread = self._thread
+        if thread is None:
+            return
+        if thread.is_alive() and self._bus_state is not BusState.LOST:
+            with self._lock:
+                any_enabled = any(d.wanted or d.cia402_state is cp.Cia402State.OPERATION_ENABLED
+                                  for d in self._drives)
+            if any_enabled:
+                self._submit('halt', 1.0).done.wait(1.0)
+                self._wait_still(halt_time)
+                self._submit('disable', disable_time).done.wait(disable_time + 0.5)
+        self._running = False
+        thread.join(timeout=2.0)
+        self._thread = None
+        self._close_bus()
+        with self._lock:
+            self._bus_state = BusState.STOPPED
+            for request in self._requests:
+                request.finish(False, 'bridge shutting down')
+            self._requests.clear()
+        self._stopped.set()
+        with self._cycle_condition:
+            self._cycle_condition.notify_all()
+
+    def _wait_still(self, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self._lock:
+                moving = [d for d in self._drives if d.velocity_counts not in (None, 0)
+                          and time.monotonic() - d.pdo_time < 0.5]
+            if not moving:
+                return
+            time.sleep(self.sync_period)
+
+    @property
+    def running(self) -> bool:
+        """True between :meth:`start` and :meth:`stop`."""
+        return self._thread is not None
+
+    # ================================================================== bus handling
+    def _try_open_bus(self) -> bool:
+        try:
+            bus = self._bus_factory(self.interface, self.channel, self.bitrate)
+        except (can.CanError, OSError, ValueError) as error:
+            # ValueError: bad configuration; still retried, but reported every time.
+            self._mark_lost(f'cannot open {self.interface} bus {self.channel!r}: {error}')
+            return False
+        dispatcher = FrameDispatcher(bus, on_error=self._on_receive_error)
+        for drive in self._drives:
+            node = drive.config.node_id
+            dispatcher.add_handler(cp.tpdo1_cob_id(node), self._on_tpdo1)
+            dispatcher.add_handler(cp.tpdo2_cob_id(node), self._on_tpdo2)
+            dispatcher.add_handler(cp.emcy_cob_id(node), self._on_emcy)
+            dispatcher.add_handler(cp.heartbeat_cob_id(node), self._on_heartbeat)
+        dispatcher.add_fallback(self._on_other_frame)
+        with self._lock:
+            self._bus = bus
+            self._dispatcher = dispatcher
+            self._bus_state = BusState.ACTIVE
+            self._consecutive_send_errors = 0
+            self._receive_error_since = None
+            self._backoff = self._backoff_first
+            reopened = self._ever_opened
+            self._ever_opened = True
+            if reopened:
+                self._reopen_count += 1
+        dispatcher.start()
+        if reopened:
+            self._logger.warning(f'CAN bus {self.interface}:{self.channel} reopened '
+                                 f'(reopen #{self._reopen_count})')
+        # A (re)opened bus: start the drives' communication so their PDOs flow (NMT
+        # operational is not enabled: the drives stay disabled until asked).
+        for drive in self._drives:
+            self._send(can.Message(arbitration_id=cp.NMT_COB_ID, is_extended_id=False,
+                                   data=cp.encode_nmt(cp.NmtCommand.START,
+                                                      drive.config.node_id)))
+        return True
+
+    def _close_bus(self) -> None:
+        with self._lock:
+            dispatcher, self._dispatcher = self._dispatcher, None
+            bus, self._bus = self._bus, None
+        if dispatcher is not None:
+            dispatcher.stop()
+            # Keep the dispatcher's own counts (extended/remote/error frames) across reopens.
+            self._dispatcher_counts_base.update(dispatcher.counts())
+        if bus is not None:
+            try:
+                bus.shutdown()
+            except (can.CanError, OSError) as error:
+                self._logger.warning(f'CAN bus shutdown failed: {error}')
+
+    def _mark_lost(self, reason: str) -> None:
+        with self._lock:
+            first_time = self._bus_state is not BusState.LOST
+            self._bus_state = BusState.LOST
+            self._last_error = reason
+            self._next_reopen = time.monotonic() + self._backoff
+            backoff = self._backoff
+            self._backoff = min(self._backoff * 2.0, self._backoff_max)
+        if first_time or self._throttle('bus-lost'):
+            self._logger.error(f'CAN bus lost: {reason}; reopening in {backoff:.2g} s')
+
+    def _on_receive_error(self, error: Exception) -> None:
+        with self._lock:
+            self._receive_errors += 1
+            self._last_error = f'receive: {error}'
+            self._error_until = time.monotonic() + 1.0
+            if self._receive_error_since is None:
+                self._receive_error_since = time.monotonic()
+        if self._throttle('rx-error'):
+            self._logger.warning(f'CAN receive error on {self.interface}:{self.channel}: '
+                                 f'{error}')
+
+    def _send(self, msg: can.Message) -> bool:
+        bus = self._bus
+        if bus is None:
+            return False
+        try:
+            bus.send(msg, timeout=0.0)
+        except (can.CanError, OSError) as error:
+            self._send_errors += 1
+            self._consecutive_send_errors += 1
+            self._last_error = f'send: {error}'
+            self._error_until = time.monotonic() + 1.0
+            code = getattr(error, 'error_code', None) or getattr(error, 'errno', None)
+            if code in _LOST_ERRNOS or self._consecutive_send_errors >= _SEND_ERRORS_LOST:
+                self._mark_lost(f'send failed: {error}')
+            elif self._throttle('tx-error'):
+                self._logger.warning(f'CAN send error on {self.interface}:{self.channel}: '
+                                     f'{error}')
+            return False
+        self._consecutive_send_errors = 0
+        self._frames_tx += 1
+        self._bits_tx += frame_bits(msg.dlc)
+        return True
+
+    def _check_bus_health(self, now: float) -> None:
+        if self._bus_state is BusState.LOST:
+            if now >= self._next_reopen:
+                self._close_bus()
+                self._try_open_bus()
+            return
+        since = self._receive_error_since
+        if since is not None and now - since > _RECEIVE_ERROR_SECONDS:
+            self._mark_lost(f'receive failing for {now - since:.2f} s: {self._last_error}')
+            return
+        dispatcher = self._dispatcher
+        if dispatcher is not None:
+            error_frames = dispatcher.counts().get('error_frame', 0)
+            if error_frames != self._error_frames_seen:
+                self._error_frames_seen = error_frames
+                self._error_until = now + 1.0
+        self._bus_state = BusState.ERROR if now < self._error_until else BusState.ACTIVE
+
+    # ================================================================== receive handlers
+    def _count_rx(self, msg: can.Message) -> None:
+        self._frames_rx += 1
+        self._bits_rx += frame_bits(min(msg.dlc, 8))
+        if self._receive_error_since is not None:
+            self._receive_error_since = None
+
+    def _bad_frame(self, kind: str, msg: can.Message, detail: str) -> None:
+        with self._lock:
+            self._bad[kind] += 1
+        if self._throttle(f'bad-{kind}'):
+            self._logger.warning(f'ignored CAN frame 0x{msg.arbitration_id:03X} '
+                                 f'[{msg.dlc}] {bytes(msg.data).hex(" ")}: {kind}: {detail}')
+
+    def _on_tpdo1(self, msg: can.Message) -> None:
+        self._count_rx(msg)
+        drive = self._drive_by_node[msg.arbitration_id - 0x180]
+        try:
+            statusword, position = cp.decode_tpdo1(msg.data)
+        except cp.ProtocolError as error:
+            self._bad_frame('wrong_length', msg, str(error))
+            return
+        try:
+            state = cp.state_from_statusword(statusword)
+        except cp.ProtocolError as error:
+            self._bad_frame('invalid_statusword', msg, str(error))
+            return
+        with self._lock:
+            drive.statusword = statusword
+            drive.cia402_state = state
+            drive.position_counts = position
+            drive.pdo_time = time.monotonic()
+
+    def _on_tpdo2(self, msg: can.Message) -> None:
+        self._count_rx(msg)
+        drive = self._drive_by_node[msg.arbitration_id - 0x280]
+        try:
+            velocity, torque = cp.decode_tpdo2(msg.data)
+        except cp.ProtocolError as error:
+            self._bad_frame('wrong_length', msg, str(error))
+            return
+        with self._lock:
+            drive.velocity_counts = velocity
+            drive.torque_per_mille = torque
+
+    def _on_emcy(self, msg: can.Message) -> None:
+        self._count_rx(msg)
+        drive = self._drive_by_node[msg.arbitration_id - 0x080]
+        try:
+            emcy = cp.decode_emcy(msg.data)
+        except cp.ProtocolError as error:
+            self._bad_frame('malformed_emcy', msg, str(error))
+            return
+        with self._lock:
+            drive.last_emcy = emcy
+            drive.emcy_time = time.monotonic()
+            drive.emcy_active = emcy.error_code != cp.EMCY_NO_ERROR
+        if emcy.error_code == cp.EMCY_NO_ERROR:
+            self._logger.info(f'{JOINT_NAMES[drive.motor]} (node {drive.config.node_id}): '
+                              'EMCY error reset')
+        elif self._throttle(f'emcy-{drive.config.node_id}-{emcy.error_code}'):
+            self._logger.error(f'{JOINT_NAMES[drive.motor]} (node {drive.config.node_id}): '
+                               f'EMCY 0x{emcy.error_code:04X} {emcy.description} '
+                               f'(error register 0x{emcy.error_register:02X})')
+
+    def _on_heartbeat(self, msg: can.Message) -> None:
+        self._count_rx(msg)
+        drive = self._drive_by_node[msg.arbitration_id - 0x700]
+        try:
+            state = cp.decode_heartbeat(msg.data)
+        except cp.ProtocolError as error:
+            self._bad_frame('malformed_heartbeat', msg, str(error))
+            return
+        now = time.monotonic()
+        booted = False
+        with self._lock:
+            booted = state is cp.NmtState.BOOTUP
+            drive.nmt_state = state
+            drive.heartbeat_time = now
+            if booted:
+                # A reboot (power loss) drops the drive out of operation: it must be
+                # enabled again explicitly, from its measured position.
+                drive.boot_count += 1
+                if drive.wanted:
+                    drive.dropped_out = 'rebooted while enabled (power loss?): call recover'
+                drive.wanted = drive.reached = False
+                drive.position_counts = None
+                drive.statusword = drive.cia402_state = None
+                drive.nmt_start_time = -math.inf
+        if booted:
+            self._logger.warning(f'{JOINT_NAMES[drive.motor]} (node {drive.config.node_id}) '
+                                 'booted (power loss or reset): disabled until enabled again')
+
+    def _on_other_frame(self, msg: can.Message) -> None:
+        # Error, remote and 29-bit frames never get here: the dispatcher counts and drops
+        # them (see bus_snapshot).
+        self._count_rx(msg)
+        kind, node = cp.classify_cob_id(msg.arbitration_id)
+        if kind is cp.FrameKind.UNKNOWN or kind is cp.FrameKind.TIME:
+            self._bad_frame('unknown_id', msg, 'not a COB-ID this bus uses')
+        elif kind in (cp.FrameKind.SYNC, cp.FrameKind.NMT):
+            self._bad_frame('master_conflict', msg, f'{kind.value} from another master')
+        elif node == self.master_node_id:
+            self._bad_frame('master_conflict', msg, f'frame claims the master node id {node}')
+        elif node not in self._drive_by_node:
+            self._bad_frame('foreign_node', msg, f'{kind.value} of node {node}, which is not '
+                            f'a configured drive {sorted(self._drive_by_node)}')
+        elif kind in (cp.FrameKind.SDO_TX, cp.FrameKind.SDO_RX):
+            try:
+                if kind is cp.FrameKind.SDO_TX:
+                    cp.decode_sdo_response(msg.data)
+                else:
+                    cp.decode_sdo_request(msg.data)
+            except cp.ProtocolError as error:
+                self._bad_frame('malformed_sdo', msg, str(error))
+            else:
+                self._bad_frame('unexpected_sdo', msg, 'SDO traffic the bridge did not start')
+        elif kind is cp.FrameKind.RPDO1:
+            self._bad_frame('master_conflict', msg, f'RPDO1 of node {node} from another master')
+        else:
+            self._bad_frame('unknown_id', msg, f'{kind.value} of node {node} is not mapped')
+
+    # ================================================================== commands (any thread)
+    def set_limits(self, limits: MotionLimits) -> None:
+        """Replace the motion limits; goals accepted later are checked against them."""
+        with self._lock:
+            self._stream.limits = limits
+
+    @property
+    def limits(self) -> MotionLimits:
+        """The motion limits in force."""
+        return self._stream.limits
+
+    def _check_accepting(self) -> None:
+        if not any(d.wanted for d in self._drives):
+            raise ValueError('drives are not enabled: call the enable service first')
+        if self._halt:
+            raise ValueError('halted: call the enable service to resume')
+
+    def submit_target(self, positions: Sequence[float]) -> np.ndarray:
+        """Move to one setpoint (θ1, θ2, θ3 in rad) under the limits, and hold it.
+
+        Returns
+        -------
+        numpy.ndarray, shape (3,)
+            The accepted target.
+
+        Raises
+        ------
+        ValueError
+            Rejected (the reason is in the message); the previous goal stays.
+        """
+        received = time.monotonic()
+        try:
+            with self._lock:
+                self._check_accepting()
+                target = self._stream.set_target(positions)
+                self._pending_command_time = received
+            return target
+        except ValueError:
+            self._rejected_commands += 1
+            raise
+
+    def submit_trajectory(self, times: Sequence[float], positions: Any,
+                          velocities: Any | None, start_time: float | None = None) -> Trajectory:
+        """Stream a trajectory (stream order θ1..θ3) starting at ``start_time``.
+
+        Parameters
+        ----------
+        times : sequence of float, shape (N,)
+            Time from start of each point, seconds, strictly increasing.
+        positions : array_like, shape (N, 3)
+            Radians.
+        velocities : array_like, shape (N, 3), or None
+            rad/s; None for linear interpolation.
+        start_time : float or None
+            :func:`time.monotonic` time of ``times`` = 0; None = now.
+
+        Returns
+        -------
+        Trajectory
+            What is streamed (it starts from the current setpoint).
+
+        Raises
+        ------
+        ValueError
+            Rejected (the reason is in the message); the previous goal stays.
+        """
+        received = time.monotonic()
+        try:
+            with self._lock:
+                self._check_accepting()
+                start = received if start_time is None else start_time
+                trajectory = make_trajectory(start, times, positions, velocities,
+                                             self._stream.limits)
+                streamed = self._stream.set_trajectory(trajectory, received)
+                self._pending_command_time = received
+            return streamed
+        except ValueError:
+            self._rejected_commands += 1
+            raise
+
+    def hold(self) -> None:
+        """Drop the goal and stop where the acceleration limit allows (empty trajectory)."""
+        with self._lock:
+            if self._stream.initialized and not self._halt:
+                self._stream.hold()
+
+    def count_rejected_command(self) -> None:
+        """Count a command rejected before it reached the master (e.g. wrong names)."""
+        self._rejected_commands += 1
+
+    def validate_positions(self, positions: Sequence[float]) -> np.ndarray:
+        """Check ``positions`` against the motor limits (ValueError naming the bad value)."""
+        return validate_positions(positions, self._stream.limits)
+
+    # ------------------------------------------------------------------ state requests
+    def _submit(self, kind: str, timeout: float) -> _Request:
+        request = _Request(kind, time.monotonic() + timeout)
+        with self._lock:
+            if not self.running or not self._running:
+                request.finish(False, 'the CAN master is not running')
+            else:
+                self._requests.append(request)
+        return request
+
+    def _wait(self, kind: str, timeout: float) -> RequestOutcome:
+        request = self._submit(kind, timeout)
+        request.done.wait(timeout + 1.0)
+        if request.outcome is None:
+            return RequestOutcome(False, f'{kind}: no answer from the SYNC thread')
+        return request.outcome
+
+    def enable(self, timeout: float = 2.0) -> RequestOutcome:
+        """NMT start where needed, walk every drive to OPERATION ENABLED, clear a halt.
+
+        The setpoint of each drive starts at its measured position. Drives in FAULT are
+        not reset (use :meth:`recover`). Blocks the caller (not the SYNC thread) up to
+        ``timeout`` seconds.
+        """
+        return self._wait('enable', timeout)
+
+    def disable(self, timeout: float = 2.0) -> RequestOutcome:
+        """Take every drive to SWITCH ON DISABLED (disable voltage)."""
+        return self._wait('disable', timeout)
+
+    def halt(self, timeout: float = 1.0) -> RequestOutcome:
+        """Set the halt bit (8) of every drive in the same SYNC cycle; the setpoint stops."""
+        return self._wait('halt', timeout)
+
+    def recover(self, timeout: float = 3.0) -> RequestOutcome:
+        """Fault-reset faulted drives (0→1 edge of bit 7) and re-enable all from measured."""
+        return self._wait('recover', timeout)
+
+    def request_enable(self, timeout: float = 2.0) -> threading.Event:
+        """Start an :meth:`enable` without waiting; returns an event set when it is done."""
+        return self._submit('enable', timeout).done
+
+    # ================================================================== snapshots
+    def drive_snapshots(self) -> list[DriveSnapshot]:
+        """Per-drive state, motors 1..3."""
+        now = time.monotonic()
+        with self._lock:
+            setpoint = self._stream.position
+            setpoint_velocity = self._stream.velocity
+            snapshots = []
+            for d in self._drives:
+                measured = d.measured
+                velocity = (math.nan if d.velocity_counts is None
+                            else float(d.units.rad_s_from_velocity_counts(d.velocity_counts)))
+                following = (d.previous_setpoint - measured) if d.running else 0.0
+                snapshots.append(DriveSnapshot(
+                    motor=d.motor, node_id=d.config.node_id, nmt_state=d.nmt_state,
+                    heartbeat_age=now - d.heartbeat_time, boot_count=d.boot_count,
+                    statusword=d.statusword, cia402_state=d.cia402_state,
+                    pdo_age=now - d.pdo_time, position=measured, velocity=velocity,
+                    torque_per_mille=d.torque_per_mille, position_counts=d.position_counts,
+                    last_emcy=d.last_emcy, last_emcy_age=now - d.emcy_time,
+                    emcy_active=d.emcy_active, enable_requested=d.wanted, enabled=d.running,
+                    halted=self._halt, setpoint=float(setpoint[d.motor]),
+                    setpoint_velocity=float(setpoint_velocity[d.motor]),
+                    target_counts=d.target_counts,
+                    following_error=float(following) if math.isfinite(following) else 0.0,
+                    controlword=d.controlword, dropped_out=d.dropped_out))
+            return snapshots
+
+    def _dispatcher_counts(self) -> collections.Counter[str]:
+        counts = collections.Counter(self._dispatcher_counts_base)
+        dispatcher = self._dispatcher
+        if dispatcher is not None:
+            counts.update(dispatcher.counts())
+        return counts
+
+    def bus_snapshot(self) -> BusSnapshot:
+        """Bus health and counters."""
+        counts = self._dispatcher_counts()
+        with self._lock:
+            bad = dict(self._bad)
+            # The dispatcher drops these before any handler sees them.
+            for ours, theirs in (('extended_id', 'extended'), ('remote_frame', 'remote'),
+                                 ('error_frame', 'error_frame'),
+                                 ('handler_error', 'handler_error')):
+                bad[ours] = bad.get(ours, 0) + counts.get(theirs, 0)
+            dropped = counts.get('extended', 0) + counts.get('remote', 0) \
+                + counts.get('error_frame', 0)
+            return BusSnapshot(
+                state=self._bus_state, interface=self.interface, channel=self.channel,
+                frames_rx=self._frames_rx + dropped, frames_tx=self._frames_tx, bad_frames=bad,
+                sync_cycles=self._cycle, missed_syncs=self._missed,
+                send_errors=self._send_errors, receive_errors=self._receive_errors,
+                reopen_count=self._reopen_count, last_error=self._last_error,
+                rejected_commands=self._rejected_commands)
+
+    def traffic_bits(self) -> tuple[int, int]:
+        """Worst-case bits sent and received so far (see :func:`frame_bits`)."""
+        return self._bits_tx, self._bits_rx
+
+    @property
+    def accepting_commands(self) -> bool:
+        """True when a command would be accepted now (drives enabled, not halted)."""
+        with self._lock:
+            try:
+                self._check_accepting()
+            except ValueError:
+                return False
+            return self._stream.initialized
+
+    def wait_for_cycle(self, after: int, timeout: float) -> CycleSample | None:
+        """Wait for a SYNC cycle later than ``after``; returns its sample or None."""
+        with self._cycle_condition:
+            self._cycle_condition.wait_for(
+                lambda: (self._last_sample is not None and self._last_sample.cycle > after)
+                or self._stopped.is_set(), timeout)
+            sample = self._last_sample
+        if sample is None or sample.cycle <= after:
+            return None
+        return sample
+
+    def sync_intervals(self) -> np.ndarray:
+        """Measured intervals between consecutive SYNC sends, seconds (most recent last)."""
+        times = self._sync_times
+        count = min(self._cycle, _TIMING_SAMPLES)
+        index = self._cycle % _TIMING_SAMPLES
+        ordered = np.concatenate((times[index:], times[:index]))[-count:]
+        return np.diff(ordered[np.isfinite(ordered)])
+
+    def cycle_durations(self) -> np.ndarray:
+        """Time each cycle took from SYNC to the last RPDO sent, seconds."""
+        values = self._cycle_durations
+        return values[np.isfinite(values)].copy()
+
+    def command_latencies(self) -> np.ndarray:
+        """Seconds from each accepted command to the first RPDO that carried it."""
+        return np.array(self._command_latencies, dtype=np.float64)
+
+    def reset_statistics(self) -> None:
+        """Forget timing samples (for benchmarks)."""
+        with self._lock:
+            self._sync_times[:] = np.nan
+            self._cycle_durations[:] = np.nan
+            self._command_latencies.clear()
+            self._missed = 0
+
+    # ================================================================== SYNC thread
+    def _sync_loop(self) -> None:
+        period = self.sync_period
+        clock = time.monotonic
+        # The cycle is computed just before its deadline, so that SYNC and the RPDOs go
+        # out back to back at the deadline, before the receivers wake up and compete
+        # for the GIL; a command is carried by the next SYNC at most one period later.
+        lead = min(_COMPUTE_LEAD_SECONDS, period / 4.0)
+        deadline = clock() + period
+        last_sent = -math.inf
+        while self._running:
+            remaining = deadline - lead - clock()
+            if remaining > _SPIN_SECONDS:
+                time.sleep(remaining - _SPIN_SECONDS)
+            now = clock()
+            late = now - deadline
+            if late >= period / 2 or deadline < last_sent + period / 4:
+                # Too late for this cycle: skip to the next deadline on the same grid
+                # (never drift) that is not too close to the last SYNC (never burst),
+                # and count the cycles left out.
+                earliest = max(now, last_sent + period / 4)
+                skipped = max(1, math.ceil((earliest - deadline) / period))
+                self._missed += skipped
+                deadline += skipped * period
+                if self._throttle('missed-sync'):
+                    self._logger.warning(f'SYNC thread late by {late * 1e3:.1f} ms: '
+                                         f'{skipped} cycle(s) skipped '
+                                         f'({self._missed} in total)')
+                continue
+            try:
+                self._check_bus_health(clock())
+                messages, sample, carried = self._compute_cycle(deadline)
+                while clock() < deadline:
+                    pass
+                last_sent = clock()
+                self._emit_cycle(last_sent, messages, sample, carried)
+            except Exception as error:  # noqa: BLE001 - the SYNC thread must survive
+                # Never let one bad cycle stop the bus master; report it loudly.
+                if self._throttle('cycle-error'):
+                    self._logger.error(f'SYNC cycle failed: {type(error).__name__}: {error}')
+            deadline += period
+
+    def _emit_cycle(self, now: float, messages: list[can.Message], sample: CycleSample,
+                    carried: float | None) -> None:
+        """Send SYNC, the cycle's RPDOs and (when due) the master heartbeat."""
+        bus_up = self._bus is not None and self._bus_state is not BusState.LOST
+        sent = False
+        if bus_up:
+            sent = self._send(can.Message(arbitration_id=cp.SYNC_COB_ID, is_extended_id=False,
+                                          data=b''))
+            if sent:
+                self._sync_times[self._cycle % _TIMING_SAMPLES] = now
+            for msg in messages:
+                self._send(msg)
+            if carried is not None and messages:
+                self._command_latencies.append(time.monotonic() - carried)
+            if now >= self._next_heartbeat:
+                self._next_heartbeat = now + self.master_heartbeat_period
+                self._send(can.Message(arbitration_id=cp.heartbeat_cob_id(self.master_node_id),
+                                       is_extended_id=False,
+                                       data=cp.encode_heartbeat(cp.NmtState.OPERATIONAL)))
+            self._cycle_durations[self._cycle % _TIMING_SAMPLES] = time.monotonic() - now
+        self._cycle += 1
+        if not sent:
+            return  # no SYNC, no feedback: nothing new to publish
+        with self._cycle_condition:
+            self._last_sample = sample
+            self._cycle_condition.notify_all()
+
+    def _compute_cycle(self, deadline: float
+                       ) -> tuple[list[can.Message], CycleSample, float | None]:
+        """Process requests, walk drives and step the stream.
+
+        Returns the RPDOs to send, the cycle sample, and the receive time of the command
+        these RPDOs are the first to carry (or None).
+        """
+        now = time.monotonic()
+        with self._lock:
+            carried, self._pending_command_time = self._pending_command_time, None
+            self._process_requests(now)
+            stream = self._stream
+            measured = np.array([d.measured for d in self._drives])
+            if not stream.initialized and np.all(np.isfinite(measured)):
+                stream.reset(measured)
+            for d in self._drives:
+                # The target the drive works on now is the one sent last cycle.
+                d.previous_setpoint = (_angle_from_counts(d.units, d.target_counts)
+                                       if d.target_counts is not None else math.nan)
+                if d.nmt_state in (cp.NmtState.PRE_OPERATIONAL, cp.NmtState.BOOTUP):
+                    self._nmt_start(d, now)
+                if d.wanted and d.reached \
+                        and d.cia402_state is not cp.Cia402State.OPERATION_ENABLED:
+                    self._drop_out(d)
+                if d.wanted and d.cia402_state is cp.Cia402State.OPERATION_ENABLED:
+                    d.reached = True
+                if not d.running and math.isfinite(measured[d.motor]):
+                    stream.reset_motor(d.motor, float(measured[d.motor]))
+            if stream.initialized:
+                # The RPDO sent now takes effect at the next SYNC.
+                setpoint, setpoint_velocity = stream.step(deadline + self.sync_period)
+            else:
+                setpoint = stream.position
+                setpoint_velocity = stream.velocity
+            messages = []
+            for d in self._drives:
+                word = drive_controlword(d.cia402_state, enable=d.wanted,
+                                         fault_reset=d.reset_requested,
+                                         previous_controlword=d.controlword or 0,
+                                         halt=self._halt)
+                if d.position_counts is None or not math.isfinite(setpoint[d.motor]):
+                    d.target_counts = None
+                    continue
+                if d.running:
+                    target = _counts_from_angle(d.units, float(setpoint[d.motor]))
+                else:
+                    # Not following targets yet: stream exactly what the drive reports.
+                    target = d.position_counts
+                d.target_counts = target
+                d.controlword = word
+                messages.append(can.Message(arbitration_id=cp.rpdo1_cob_id(d.config.node_id),
+                                            is_extended_id=False,
+                                            data=cp.encode_rpdo1(word, target)))
+            streamed = np.array([
+                _angle_from_counts(d.units, d.target_counts) if d.target_counts is not None
+                else math.nan for d in self._drives])
+            sample = CycleSample(
+                cycle=self._cycle + 1, time=now, measured_position=measured,
+                measured_velocity=np.array([
+                    d.velocity_counts / d.units.counts_per_radian
+                    if d.velocity_counts is not None else math.nan for d in self._drives]),
+                torque_per_mille=np.array([
+                    d.torque_per_mille if d.torque_per_mille is not None else math.nan
+                    for d in self._drives], dtype=np.float64),
+                setpoint=streamed,
+                setpoint_velocity=np.where(np.isfinite(streamed), setpoint_velocity, np.nan))
+            return messages, sample, carried
+
+    def _drop_out(self, d: _Drive) -> None:
+        d.wanted = d.reached = False
+        emcy = ''
+        if d.last_emcy is not None and d.emcy_active:
+            emcy = f'; last EMCY 0x{d.last_emcy.error_code:04X} {d.last_emcy.description}'
+        state = d.cia402_state.name if d.cia402_state else 'unknown'
+        d.dropped_out = f'left OPERATION ENABLED ({state}): call recover'
+        self._logger.error(f'{JOINT_NAMES[d.motor]} (node {d.config.node_id}) left OPERATION '
+                           f'ENABLED, now {state}{emcy}: its setpoint follows the measured '
+                           'position until recover')
+
+    def _nmt_start(self, d: _Drive, now: float) -> None:
+        if d.nmt_state is not cp.NmtState.OPERATIONAL and now - d.nmt_start_time > 0.5:
+            d.nmt_start_time = now
+            self._send(can.Message(arbitration_id=cp.NMT_COB_ID, is_extended_id=False,
+                                   data=cp.encode_nmt(cp.NmtCommand.START, d.config.node_id)))
+
+    # ------------------------------------------------------------------ requests
+    def _process_requests(self, now: float) -> None:
+        while self._requests:
+            request = self._requests[0]
+            if not request.applied:
+                self._apply(request, now)
+                request.applied = True
+            if request.outcome is None:
+                self._check_done(request, now)
+            if request.outcome is None:
+                return  # later requests wait until this one finishes
+            self._requests.popleft()
+
+    def _apply(self, request: _Request, now: float) -> None:
+        stream = self._stream
+        if request.kind == 'halt':
+            self._halt = True
+            if stream.initialized:
+                stream.halt()
+            request.finish(True, f'halt bit set on nodes '
+                           f'{[d.config.node_id for d in self._drives]} in SYNC cycle '
+                           f'{self._cycle}; setpoints stop and hold')
+        elif request.kind == 'disable':
+            self._halt = False
+            for d in self._drives:
+                d.wanted = d.reached = d.reset_requested = False
+                d.dropped_out = ''
+            if stream.initialized:
+                stream.hold()
+        elif request.kind in ('enable', 'recover'):
+            was_halted = self._halt
+            self._halt = False
+            recover = request.kind == 'recover'
+            for d in self._drives:
+                self._nmt_start(d, now)
+                if d.cia402_state is cp.Cia402State.FAULT and not recover:
+                    request.notes.append(f'node {d.config.node_id} is in FAULT'
+                                         + (f' (EMCY 0x{d.last_emcy.error_code:04X} '
+                                            f'{d.last_emcy.description})' if d.last_emcy
+                                            and d.emcy_active else '')
+                                         + ': call recover')
+                    continue
+                if recover:
+                    d.reset_requested = d.cia402_state in (cp.Cia402State.FAULT,
+                                                           cp.Cia402State.FAULT_REACTION_ACTIVE)
+                    if d.running and abs(d.previous_setpoint - d.measured) \
+                            > self.following_error_fault:
+                        # Enabled but not following (e.g. an unreported blockage):
+                        # restart it from where it is.
+                        d.reached = False
+                        stream.reset_motor(d.motor, d.measured)
+                d.wanted = True
+                d.dropped_out = ''
+            if stream.initialized:
+                measured = np.array([d.measured for d in self._drives])
+                if was_halted or not any(d.running for d in self._drives):
+                    if np.all(np.isfinite(measured)):
+                        stream.reset(measured)
+                else:
+                    stream.hold()
+
+    def _check_done(self, request: _Request, now: float) -> None:
+        if request.kind == 'disable':
+            left = [d for d in self._drives
+                    if d.cia402_state is cp.Cia402State.OPERATION_ENABLED]
+            if not left:
+                request.finish(True, 'all drives disabled (voltage disabled)')
+            elif now > request.deadline:
+                request.finish(False, 'still in OPERATION ENABLED after the time-out: nodes '
+                               f'{[d.config.node_id for d in left]}')
+            return
+        if request.kind in ('enable', 'recover'):
+            wanted = [d for d in self._drives if d.wanted]
+            for d in self._drives:
+                if d.reset_requested and d.cia402_state not in (
+                        cp.Cia402State.FAULT, cp.Cia402State.FAULT_REACTION_ACTIVE):
+                    d.reset_requested = False
+                    d.emcy_active = False
+                if d.wanted and d.cia402_state is cp.Cia402State.OPERATION_ENABLED:
+                    d.reached = True
+            pending = [d for d in wanted if not d.running]
+            if not pending:
+                enabled = [d.config.node_id for d in wanted]
+                verb = 'recovered and enabled' if request.kind == 'recover' else 'enabled'
+                if request.notes:
+                    request.finish(False, f'nodes {enabled} {verb}; ' + '; '.join(request.notes))
+                else:
+                    request.finish(True, f'nodes {enabled} {verb} (OPERATION ENABLED); '
+                                   'setpoints start at the measured positions')
+            elif now > request.deadline:
+                states = ', '.join(self._describe_drive(d) for d in pending)
+                request.finish(False, f'{request.kind} timed out: {states}'
+                               + ('; ' + '; '.join(request.notes) if request.notes else ''))
+
+    def _describe_drive(self, d: _Drive) -> str:
+        if d.position_counts is None:
+            nmt = d.nmt_state.name if d.nmt_state is not None else 'no heartbeat'
+            return f'node {d.config.node_id} sends no PDOs (NMT {nmt})'
+        state = d.cia402_state.name if d.cia402_state is not None else 'unknown'
+        text = f'node {d.config.node_id} in {state}'
+        if d.last_emcy is not None and d.emcy_active:
+            text += f' (EMCY 0x{d.last_emcy.error_code:04X} {d.last_emcy.description})'
+        return text

@@ -1,0 +1,716 @@
+"""ROS node ``can_bridge``: streams base-angle setpoints to the three CiA 402 drives.
+
+A thin adapter between ROS messages and :class:`~canfield_ros.bridge_master.BridgeMaster`,
+which does all CAN I/O in its own threads. Joint names are ``theta1``, ``theta2``,
+``theta3``: the base angles θ_i of ``docs/kinematics-conventions.md``, in radians.
+
+Interface (relative names live in the node's namespace, ``/canfield`` by default)
+----------------------------------------------------------------------------------
+Subscriptions (reliable, depth 10):
+
+- ``joint_trajectory`` (trajectory_msgs/JointTrajectory): sampled at every SYNC, cubic
+  Hermite when every point has velocities, linear otherwise; ``header.stamp`` zero starts
+  it now; a new trajectory replaces the running one from the current setpoint. An
+  empty trajectory (no points) stops and holds.
+- ``joint_command`` (sensor_msgs/JointState): one setpoint (``position`` of 3; ``name``
+  the three joint names in any order, or empty for θ1, θ2, θ3), reached under the
+  velocity and acceleration limits.
+
+Bad commands (NaN, inf, wrong length, wrong names, outside ``motor_limits``,
+non-increasing times, or while not enabled / halted) are rejected with a logged reason
+(throttled) and the last good goal is held.
+
+Publications:
+
+- ``joint_states`` (sensor_msgs/JointState, sensor-data QoS, every SYNC): measured θ_i
+  (rad), velocity (rad/s), effort = ``direction · torque_actual/1000 · rated_torque``
+  (N·m at the motor; torque actual 0x6077 is per mille of the rated torque). NaN for a
+  drive that has not reported yet.
+- ``joint_setpoints`` (sensor_msgs/JointState, sensor-data QoS, every SYNC): the target
+  position actually streamed to each drive (rad, after quantisation to counts) and the
+  setpoint velocity (rad/s).
+- ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, reliable, every
+  ``diagnostics_period``): one status per drive (``<node>: motor<i>``, hardware id
+  ``node <id>``) and one for the bus (``<node>: can bus``).
+
+Services (std_srvs/Trigger, private to the node, e.g. ``/canfield/can_bridge/enable``,
+since the controller's user-facing ``enable`` lives in the same namespace; the answer
+says what happened, ``success`` false with the reason on a time-out or fault):
+
+- ``enable``: NMT start where needed, walk every drive to OPERATION ENABLED, clear a
+  halt; each setpoint starts at the measured position. Drives in FAULT are left alone
+  (the answer says so; the others are enabled).
+- ``disable``: disable voltage on every drive (SWITCH ON DISABLED).
+- ``halt``: controlword bit 8 on every drive in the same SYNC cycle; the setpoint brakes
+  to rest and holds; commands are refused until ``enable``.
+- ``recover``: fault reset (0→1 edge of bit 7) of faulted drives, re-enable every drive
+  from its measured position.
+
+On shutdown (``destroy_node``, SIGINT) the bridge halts, then disables the drives, then
+stops SYNC and its heartbeat, the receive thread and the bus.
+
+Parameters (defaults equal config/can_bridge.yaml, config/drives.yaml and the motor
+limits of config/geometry.yaml; read-only ones cannot change at run time):
+
+- bus, read-only: ``can_interface`` (socketcan | virtual | udp_multicast),
+  ``can_channel``, ``can_bitrate`` (bit/s), ``sync_period`` (s, 0.0005..0.1),
+  ``master_node_id``;
+- drives (config/drives.yaml), read-only: ``node_ids``, ``joint_names``,
+  ``counts_per_rev``, ``gear_ratio``, ``direction``, ``zero_offset``; live:
+  ``rated_torque`` (N·m per motor), ``master_heartbeat_period_ms``;
+- limits, live: ``motor_limits.lower``, ``motor_limits.upper`` (rad), ``max_velocity``
+  (rad/s), ``max_acceleration`` (rad/s²), all per motor;
+- diagnostics, live: ``heartbeat_timeout`` (s, STALE), ``heartbeat_fault_timeout`` (s,
+  ERROR), ``following_error_warn`` (rad, WARN), ``following_error_fault`` (rad, ERROR),
+  ``state_change_timeout`` (s, longest service wait); read-only: ``diagnostics_period``
+  (s), ``auto_enable``.
+
+Examples
+--------
+::
+
+    ros2 run canfield_ros can_bridge --ros-args --params-file config/can_bridge.yaml \\
+        --params-file config/drives.yaml --params-file config/geometry.yaml
+    ros2 service call /canfield/enable std_srvs/srv/Trigger
+    ros2 topic pub --once /canfield/joint_command sensor_msgs/msg/JointState \\
+        "{name: [theta1, theta2, theta3], position: [1.6, 1.6, 1.6]}"
+    ros2 topic echo /diagnostics
+"""
+from __future__ import annotations
+
+import array
+import gc
+import math
+import threading
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_sensor_data)
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+
+from canfield_ros import canopen_protocol as cp
+from canfield_ros.bridge_master import (BAD_FRAME_KINDS, BridgeMaster, BusSnapshot, BusState,
+                                        DriveConfig, DriveSnapshot)
+from canfield_ros.setpoint_stream import JOINT_NAMES, MotionLimits
+
+__all__ = ['CanBridgeNode', 'main', 'DEFAULT_PARAMETERS', 'COMMAND_QOS', 'FEEDBACK_QOS',
+           'DIAGNOSTICS_QOS', 'diagnostic_level_for_drive']
+
+#: Commands to the bridge: every message counts.
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+#: High-rate feedback (joint_states, joint_setpoints): newest sample wins.
+FEEDBACK_QOS = qos_profile_sensor_data
+#: /diagnostics, as diagnostic_aggregator and rqt_robot_monitor expect it.
+DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
+
+#: Parameter defaults; equal to config/can_bridge.yaml, config/drives.yaml and the
+#: motor limits of config/geometry.yaml (test_can_bridge checks this).
+DEFAULT_PARAMETERS: dict[str, Any] = {
+    'can_interface': 'virtual',
+    'can_channel': 'canfield',
+    'can_bitrate': 1_000_000,
+    'sync_period': 0.01,
+    'heartbeat_timeout': 0.35,
+    'heartbeat_fault_timeout': 1.0,
+    'motor_limits.lower': [0.35, 0.35, 0.35],
+    'motor_limits.upper': [3.05, 3.05, 3.05],
+    'max_velocity': [2.0, 2.0, 2.0],
+    'max_acceleration': [10.0, 10.0, 10.0],
+    'following_error_warn': 0.1,
+    'following_error_fault': 0.3,
+    'auto_enable': False,
+    'state_change_timeout': 2.0,
+    'diagnostics_period': 0.1,
+    # shared with drive_sim (config/drives.yaml)
+    'node_ids': [1, 2, 3],
+    'joint_names': list(JOINT_NAMES),
+    'counts_per_rev': [1048576, 1048576, 1048576],
+    'gear_ratio': [100.0, 100.0, 100.0],
+    'direction': [1, 1, 1],
+    'zero_offset': [0.0, 0.0, 0.0],
+    'rated_torque': [2.0, 2.0, 2.0],
+    'master_node_id': 127,
+    'master_heartbeat_period_ms': 100,
+}
+
+
+def _descriptor(description: str, *, read_only: bool = False,
+                float_range: tuple[float, float] | None = None,
+                integer_range: tuple[int, int] | None = None,
+                constraints: str = '') -> ParameterDescriptor:
+    descriptor = ParameterDescriptor(description=description, read_only=read_only,
+                                     additional_constraints=constraints)
+    if float_range is not None:
+        descriptor.floating_point_range = [FloatingPointRange(
+            from_value=float(float_range[0]), to_value=float(float_range[1]), step=0.0)]
+    if integer_range is not None:
+        descriptor.integer_range = [IntegerRange(
+            from_value=int(integer_range[0]), to_value=int(integer_range[1]), step=1)]
+    return descriptor
+
+
+_DESCRIPTORS: dict[str, ParameterDescriptor] = {
+    'can_interface': _descriptor('CAN interface', read_only=True,
+                                 constraints='one of socketcan, virtual, udp_multicast'),
+    'can_channel': _descriptor('CAN channel: vcan0/can0 for socketcan; a name (or multicast '
+                               'group) for virtual and udp_multicast', read_only=True),
+    'can_bitrate': _descriptor('Nominal bit rate [bit/s] (SocketCAN: set with ip link; '
+                               'used for the bus-load figure)', read_only=True,
+                               integer_range=(10_000, 1_000_000)),
+    'sync_period': _descriptor('SYNC period = setpoint streaming period [s]', read_only=True,
+                               float_range=(0.0005, 0.1)),
+    'heartbeat_timeout': _descriptor('Drive heartbeat age beyond which its diagnostics '
+                                     'are STALE [s]', float_range=(0.01, 60.0)),
+    'heartbeat_fault_timeout': _descriptor('Drive heartbeat age beyond which its '
+                                           'diagnostics are ERROR [s]; >= heartbeat_timeout',
+                                           float_range=(0.01, 600.0)),
+    'motor_limits.lower': _descriptor('Lower limit of each base angle theta_i [rad] '
+                                      '(also in config/geometry.yaml)',
+                                      constraints='3 finite values, each below upper'),
+    'motor_limits.upper': _descriptor('Upper limit of each base angle theta_i [rad] '
+                                      '(also in config/geometry.yaml)',
+                                      constraints='3 finite values, each above lower'),
+    'max_velocity': _descriptor('Setpoint velocity limit per motor [rad/s]',
+                                constraints='3 values in (0, 100]'),
+    'max_acceleration': _descriptor('Setpoint acceleration limit per motor [rad/s^2]',
+                                    constraints='3 values in (0, 10000]'),
+    'following_error_warn': _descriptor('|setpoint - measured| beyond which a drive is WARN '
+                                        '[rad]', float_range=(1e-4, 10.0)),
+    'following_error_fault': _descriptor('|setpoint - measured| beyond which a drive is ERROR '
+                                         '[rad]; >= following_error_warn',
+                                         float_range=(1e-4, 10.0)),
+    'auto_enable': _descriptor('Enable the drives at start-up (as the enable service does)',
+                               read_only=True),
+    'state_change_timeout': _descriptor('Longest wait of the enable/disable/halt/recover '
+                                        'services [s]', float_range=(0.1, 30.0)),
+    'diagnostics_period': _descriptor('Period of /diagnostics [s]', read_only=True,
+                                      float_range=(0.01, 10.0)),
+    'node_ids': _descriptor('CANopen node id of each drive, motor 1 first (config/drives.yaml)',
+                            read_only=True, constraints='3 distinct ids in 1..127'),
+    'joint_names': _descriptor('Joint names, motor 1 first (config/drives.yaml)',
+                               read_only=True, constraints='theta1, theta2, theta3'),
+    'counts_per_rev': _descriptor('Encoder counts per motor revolution, per motor',
+                                  read_only=True, constraints='3 integers > 0'),
+    'gear_ratio': _descriptor('Motor revolutions per joint revolution, per motor',
+                              read_only=True, constraints='3 values > 0'),
+    'direction': _descriptor('+1 if counts increase with theta, -1 if they decrease',
+                             read_only=True, constraints='3 values, each +1 or -1'),
+    'zero_offset': _descriptor('Base angle theta at count 0 [rad], per motor', read_only=True,
+                               constraints='3 finite values'),
+    'rated_torque': _descriptor('Rated torque of each motor (1000 per mille of 0x6077) '
+                                '[N m]; joint_states effort is in these units',
+                                constraints='3 values > 0'),
+    'master_node_id': _descriptor('Node id of the heartbeat the bridge produces '
+                                  '(0x700 + id); not a drive id', read_only=True,
+                                  integer_range=(1, 127)),
+    'master_heartbeat_period_ms': _descriptor('Period of the bridge heartbeat [ms]; keep '
+                                              'below the drives\' consumer time',
+                                              integer_range=(10, 10_000)),
+}
+
+
+def _vector(name: str, value: Any, *, integer: bool = False) -> list:
+    """A 3-vector parameter value as a list, or ValueError naming it."""
+    values = list(value) if isinstance(value, (list, tuple, np.ndarray, array.array)) else None
+    if values is None or len(values) != 3:
+        raise ValueError(f'parameter {name} = {value!r} must have 3 values (one per motor)')
+    if integer:
+        if not all(isinstance(v, int) and not isinstance(v, bool) for v in values):
+            raise ValueError(f'parameter {name} = {values} must be integers')
+        return [int(v) for v in values]
+    if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
+        raise ValueError(f'parameter {name} = {values} must be finite numbers')
+    return [float(v) for v in values]
+
+
+def motion_limits_from_parameters(values: dict[str, Any]) -> MotionLimits:
+    """:class:`MotionLimits` from the ``motor_limits.*``, ``max_velocity`` and
+    ``max_acceleration`` parameter values (ValueError naming a bad one)."""
+    lower = _vector('motor_limits.lower', values['motor_limits.lower'])
+    upper = _vector('motor_limits.upper', values['motor_limits.upper'])
+    velocity = _vector('max_velocity', values['max_velocity'])
+    acceleration = _vector('max_acceleration', values['max_acceleration'])
+    if not all(0 < v <= 100.0 for v in velocity):
+        raise ValueError(f'parameter max_velocity = {velocity} must be in (0, 100] rad/s')
+    if not all(0 < a <= 10_000.0 for a in acceleration):
+        raise ValueError(f'parameter max_acceleration = {acceleration} must be in '
+                         '(0, 10000] rad/s^2')
+    if not all(lo < hi for lo, hi in zip(lower, upper)):
+        raise ValueError(f'parameter motor_limits.lower = {lower} must be below '
+                         f'motor_limits.upper = {upper} for every motor')
+    return MotionLimits(np.array(lower), np.array(upper), np.array(velocity),
+                        np.array(acceleration))
+
+
+def drive_configs_from_parameters(values: dict[str, Any]) -> list[DriveConfig]:
+    """One :class:`DriveConfig` per motor from the config/drives.yaml parameters."""
+    node_ids = _vector('node_ids', values['node_ids'], integer=True)
+    counts = _vector('counts_per_rev', values['counts_per_rev'], integer=True)
+    gears = _vector('gear_ratio', values['gear_ratio'])
+    directions = _vector('direction', values['direction'], integer=True)
+    offsets = _vector('zero_offset', values['zero_offset'])
+    return [DriveConfig(n, cp.MotorUnits(c, g, d, z))
+            for n, c, g, d, z in zip(node_ids, counts, gears, directions, offsets)]
+
+
+def diagnostic_level_for_drive(drive: DriveSnapshot, *, heartbeat_age: float,
+                               heartbeat_timeout: float, heartbeat_fault_timeout: float,
+                               following_error_warn: float, following_error_fault: float
+                               ) -> tuple[bytes, str]:
+    """Diagnostic level and message of one drive.
+
+    ERROR: heartbeat older than ``heartbeat_fault_timeout``, FAULT / fault reaction, a
+    drive that left OPERATION ENABLED (or rebooted) while enabled and was not recovered,
+    an active EMCY, statusword bit 13, or |following error| beyond
+    ``following_error_fault``.
+    Otherwise STALE: heartbeat older than ``heartbeat_timeout``. Otherwise WARN:
+    following error beyond ``following_error_warn``, enable requested but not reached,
+    halted. Otherwise OK.
+
+    Returns
+    -------
+    tuple of (bytes, str)
+        ``DiagnosticStatus`` level and a one-line summary.
+    """
+    errors: list[str] = []
+    warnings: list[str] = []
+    if heartbeat_age > heartbeat_fault_timeout:
+        errors.append(f'heartbeat lost for {heartbeat_age:.2f} s' if math.isfinite(heartbeat_age)
+                      else 'no heartbeat')
+    if drive.faulted:
+        errors.append(f'drive in {drive.cia402_state.name}')
+    elif drive.dropped_out:
+        errors.append(drive.dropped_out)
+    if drive.emcy_active and drive.last_emcy is not None:
+        errors.append(f'EMCY 0x{drive.last_emcy.error_code:04X} {drive.last_emcy.description}')
+    if drive.following_error_bit:
+        errors.append('following error (statusword bit 13)')
+    following = abs(drive.following_error)
+    if following > following_error_fault:
+        errors.append(f'following error {following:.3f} rad > {following_error_fault:g} rad')
+    elif following > following_error_warn:
+        warnings.append(f'following error {following:.3f} rad > {following_error_warn:g} rad')
+    if drive.enable_requested and not drive.enabled:
+        warnings.append('enabling')
+    if drive.halted and drive.enabled:
+        warnings.append('halted')
+    if errors:
+        return DiagnosticStatus.ERROR, '; '.join(errors)
+    if heartbeat_age > heartbeat_timeout:
+        return DiagnosticStatus.STALE, (f'heartbeat {heartbeat_age:.2f} s old'
+                                        if math.isfinite(heartbeat_age) else 'no heartbeat yet')
+    if warnings:
+        return DiagnosticStatus.WARN, '; '.join(warnings)
+    if drive.enabled:
+        return DiagnosticStatus.OK, 'operation enabled'
+    state = drive.cia402_state.name.lower().replace('_', ' ') if drive.cia402_state else \
+        'no PDO yet'
+    return DiagnosticStatus.OK, f'disabled ({state})'
+
+
+class CanBridgeNode(Node):
+    """The CAN bridge node (see the module docstring for its interface).
+
+    Parameters
+    ----------
+    node_name : str
+        Node name (default ``can_bridge``).
+    namespace : str
+        Default namespace ``/canfield``; a ``__ns`` remap on the command line wins.
+    bus_factory : callable or None
+        ``bus_factory(interface, channel, bitrate) -> can.BusABC`` instead of
+        :func:`~canfield_ros.can_bus.open_bus` (tests).
+    **kwargs
+        Passed to :class:`rclpy.node.Node` (e.g. ``context``, ``parameter_overrides``).
+    """
+
+    def __init__(self, *, node_name: str = 'can_bridge', namespace: str = '/canfield',
+                 bus_factory: Any = None, **kwargs: Any) -> None:
+        super().__init__(node_name, namespace=namespace, **kwargs)
+        for name, default in DEFAULT_PARAMETERS.items():
+            self.declare_parameter(name, default, _DESCRIPTORS[name])
+        values = {name: self.get_parameter(name).value for name in DEFAULT_PARAMETERS}
+        self._check_parameters(values)
+        self._values = values
+        interface = values['can_interface']
+        if interface not in ('socketcan', 'virtual', 'udp_multicast'):
+            raise ValueError(f'parameter can_interface = {interface!r} is not one of '
+                             'socketcan, virtual, udp_multicast')
+        self._joint_names = list(values['joint_names'])
+        self._units = [d.units for d in drive_configs_from_parameters(values)]
+        self._started = time.monotonic()
+
+        master_kwargs: dict[str, Any] = {}
+        if bus_factory is not None:
+            master_kwargs['bus_factory'] = bus_factory
+        self.master = BridgeMaster(
+            interface=interface, channel=values['can_channel'],
+            bitrate=values['can_bitrate'], drives=drive_configs_from_parameters(values),
+            limits=motion_limits_from_parameters(values), sync_period=values['sync_period'],
+            master_node_id=values['master_node_id'],
+            master_heartbeat_period=values['master_heartbeat_period_ms'] / 1000.0,
+            following_error_fault=values['following_error_fault'],
+            logger=self.get_logger(), **master_kwargs)
+
+        self._last_bad_total = 0
+        self._last_bad_time = -math.inf
+        self._last_missed = 0
+        self._last_missed_time = -math.inf
+
+        self._joint_states_pub = self.create_publisher(JointState, 'joint_states', FEEDBACK_QOS)
+        self._setpoints_pub = self.create_publisher(JointState, 'joint_setpoints', FEEDBACK_QOS)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
+                                                      DIAGNOSTICS_QOS)
+        commands = MutuallyExclusiveCallbackGroup()
+        self.create_subscription(JointTrajectory, 'joint_trajectory', self._on_trajectory,
+                                 COMMAND_QOS, callback_group=commands)
+        self.create_subscription(JointState, 'joint_command', self._on_joint_command,
+                                 COMMAND_QOS, callback_group=commands)
+        # Services wait for the SYNC thread; reentrant so they never hold up each other,
+        # the command subscriptions or the diagnostics timer in a multi-threaded executor.
+        services = ReentrantCallbackGroup()
+        for name, handler in (('enable', self._on_enable), ('disable', self._on_disable),
+                              ('halt', self._on_halt), ('recover', self._on_recover)):
+            # Private (~/enable): the controller offers the user-facing enable/disable in
+            # the same namespace.
+            self.create_service(Trigger, f'~/{name}', handler, callback_group=services)
+        self.create_timer(values['diagnostics_period'], self._publish_diagnostics,
+                          callback_group=MutuallyExclusiveCallbackGroup())
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        self._destroyed = False
+        self.master.start()
+        self._publishing = True
+        self._publisher_thread = threading.Thread(target=self._publish_loop,
+                                                  name='can_bridge publisher', daemon=True)
+        self._publisher_thread.start()
+        self.get_logger().info(
+            f'CAN bridge on {interface}:{values["can_channel"]}, drives '
+            f'{values["node_ids"]}, SYNC every {values["sync_period"] * 1e3:g} ms, master '
+            f'heartbeat node {values["master_node_id"]}')
+        if values['auto_enable']:
+            self.master.request_enable(values['state_change_timeout'])
+
+    # ================================================================== parameters
+    @staticmethod
+    def _check_parameters(values: dict[str, Any]) -> None:
+        """Validate a full parameter set; ValueError naming the first bad value."""
+        motion_limits_from_parameters(values)
+        drive_configs_from_parameters(values)
+        names = list(values['joint_names'])
+        if len(names) != 3 or sorted(names) != sorted(JOINT_NAMES):
+            raise ValueError(f'parameter joint_names = {names} must be {list(JOINT_NAMES)} '
+                             '(the bridge interface fixes them)')
+        torque = _vector('rated_torque', values['rated_torque'])
+        if not all(t > 0 for t in torque):
+            raise ValueError(f'parameter rated_torque = {torque} must be > 0 N m')
+        if values['heartbeat_fault_timeout'] < values['heartbeat_timeout']:
+            raise ValueError(f'parameter heartbeat_fault_timeout = '
+                             f'{values["heartbeat_fault_timeout"]} s must be >= '
+                             f'heartbeat_timeout = {values["heartbeat_timeout"]} s')
+        if values['following_error_fault'] < values['following_error_warn']:
+            raise ValueError(f'parameter following_error_fault = '
+                             f'{values["following_error_fault"]} rad must be >= '
+                             f'following_error_warn = {values["following_error_warn"]} rad')
+
+    def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        values = dict(self._values)
+        for parameter in parameters:
+            if parameter.name in values:
+                values[parameter.name] = parameter.value
+        try:
+            self._check_parameters(values)
+            limits = motion_limits_from_parameters(values)
+        except (ValueError, TypeError) as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        self._values = values
+        self.master.set_limits(limits)
+        self.master.following_error_fault = float(values['following_error_fault'])
+        self.master.master_heartbeat_period = values['master_heartbeat_period_ms'] / 1000.0
+        return SetParametersResult(successful=True)
+
+    # ================================================================== commands
+    def _reject(self, what: str, reason: str) -> None:
+        self.get_logger().warning(f'{what} rejected: {reason}; holding the last good setpoint',
+                                  throttle_duration_sec=1.0)
+
+    def _order(self, names: Sequence[str]) -> np.ndarray:
+        """Index array mapping message order onto the configured joint names."""
+        names = list(names)
+        if len(names) != 3 or sorted(names) != sorted(self._joint_names):
+            raise ValueError(f'joint names {names} must be {self._joint_names} in any order')
+        return np.array([names.index(n) for n in self._joint_names], dtype=np.intp)
+
+    def _on_joint_command(self, msg: JointState) -> None:
+        try:
+            positions = np.asarray(msg.position, dtype=np.float64)
+            if positions.shape != (3,):
+                raise ValueError(f'position must have 3 values, got {len(msg.position)}')
+            if msg.name:
+                positions = positions[self._order(msg.name)]
+        except ValueError as error:
+            self.master.count_rejected_command()
+            self._reject('joint_command', str(error))
+            return
+        try:
+            self.master.submit_target(positions)
+        except ValueError as error:  # counted by the master
+            self._reject('joint_command', str(error))
+
+    def _on_trajectory(self, msg: JointTrajectory) -> None:
+        try:
+            order = self._order(msg.joint_names)
+            if not msg.points:
+                self.master.hold()
+                return
+            with_velocities = [len(p.velocities) for p in msg.points]
+            if any(n not in (0, 3) for n in with_velocities) or len(set(with_velocities)) > 1:
+                raise ValueError('velocities must be given for every point (3 values) or '
+                                 f'for none, got lengths {with_velocities}')
+            for k, point in enumerate(msg.points):
+                if len(point.positions) != 3:
+                    raise ValueError(f'point {k} has {len(point.positions)} positions, not 3')
+            times = [p.time_from_start.sec + p.time_from_start.nanosec * 1e-9
+                     for p in msg.points]
+            positions = np.array([p.positions for p in msg.points], dtype=np.float64)[:, order]
+            velocities = None
+            if with_velocities[0] == 3:
+                velocities = np.array([p.velocities for p in msg.points],
+                                      dtype=np.float64)[:, order]
+            start = None
+            stamp = msg.header.stamp
+            if stamp.sec != 0 or stamp.nanosec != 0:
+                ros_now = self.get_clock().now().nanoseconds
+                offset = (stamp.sec * 1_000_000_000 + stamp.nanosec - ros_now) * 1e-9
+                start = time.monotonic() + offset
+        except ValueError as error:
+            self.master.count_rejected_command()
+            self._reject('joint_trajectory', str(error))
+            return
+        try:
+            self.master.submit_trajectory(times, positions, velocities, start)
+        except ValueError as error:
+            self._reject('joint_trajectory', str(error))
+
+    # ================================================================== services
+    def _service(self, name: str, call: Any, response: Trigger.Response) -> Trigger.Response:
+        timeout = float(self._values['state_change_timeout'])
+        outcome = call(timeout)
+        response.success = outcome.success
+        response.message = outcome.message
+        # rclpy ties the severity to the call site, so one call per severity.
+        if outcome.success:
+            self.get_logger().info(f'{name}: {outcome.message}')
+        else:
+            self.get_logger().error(f'{name}: {outcome.message}')
+        return response
+
+    def _on_enable(self, request: Trigger.Request, response: Trigger.Response
+                   ) -> Trigger.Response:
+        return self._service('enable', self.master.enable, response)
+
+    def _on_disable(self, request: Trigger.Request, response: Trigger.Response
+                    ) -> Trigger.Response:
+        return self._service('disable', self.master.disable, response)
+
+    def _on_halt(self, request: Trigger.Request, response: Trigger.Response
+                 ) -> Trigger.Response:
+        return self._service('halt', self.master.halt, response)
+
+    def _on_recover(self, request: Trigger.Request, response: Trigger.Response
+                    ) -> Trigger.Response:
+        return self._service('recover', self.master.recover, response)
+
+    # ================================================================== publishing
+    def _publish_loop(self) -> None:
+        """Publish joint_states and joint_setpoints after every SYNC cycle."""
+        last = -1
+        while self._publishing:
+            sample = self.master.wait_for_cycle(last, timeout=0.2)
+            if sample is None or not self._publishing:
+                continue
+            last = sample.cycle
+            stamp = self.get_clock().now().to_msg()
+            rated = self._values['rated_torque']
+            effort = [float(self._units[i].direction * sample.torque_per_mille[i] / 1000.0
+                            * rated[i]) for i in range(3)]
+            states = JointState()
+            states.header.stamp = stamp
+            states.name = self._joint_names
+            states.position = sample.measured_position.tolist()
+            states.velocity = sample.measured_velocity.tolist()
+            states.effort = effort
+            setpoints = JointState()
+            setpoints.header.stamp = stamp
+            setpoints.name = self._joint_names
+            setpoints.position = sample.setpoint.tolist()
+            setpoints.velocity = sample.setpoint_velocity.tolist()
+            try:
+                self._joint_states_pub.publish(states)
+                self._setpoints_pub.publish(setpoints)
+            except _rclpy.RCLError:
+                if not self.context.ok():
+                    return  # shut down (e.g. SIGINT) before destroy_node stopped us
+                raise
+
+    def _drive_status(self, drive: DriveSnapshot, prefix: str, now: float) -> DiagnosticStatus:
+        values = self._values
+        age = min(drive.heartbeat_age, now - self._started)
+        level, message = diagnostic_level_for_drive(
+            drive, heartbeat_age=age, heartbeat_timeout=values['heartbeat_timeout'],
+            heartbeat_fault_timeout=values['heartbeat_fault_timeout'],
+            following_error_warn=values['following_error_warn'],
+            following_error_fault=values['following_error_fault'])
+        emcy = 'none'
+        if drive.last_emcy is not None:
+            emcy = (f'0x{drive.last_emcy.error_code:04X} {drive.last_emcy.description}'
+                    + ('' if drive.emcy_active else ' (cleared)'))
+        torque = drive.torque_per_mille
+        effort = (math.nan if torque is None else
+                  self._units[drive.motor].direction * torque / 1000.0
+                  * values['rated_torque'][drive.motor])
+        pairs = [
+            ('joint', self._joint_names[drive.motor]),
+            ('NMT state', drive.nmt_state.name if drive.nmt_state is not None else 'unknown'),
+            ('CiA 402 state', drive.cia402_state.name if drive.cia402_state else 'unknown'),
+            ('statusword', f'0x{drive.statusword:04X}' if drive.statusword is not None else '-'),
+            ('controlword', f'0x{drive.controlword:04X}' if drive.controlword is not None
+             else '-'),
+            ('enable requested', str(drive.enable_requested).lower()),
+            ('dropped out', drive.dropped_out or 'no'),
+            ('last EMCY', emcy),
+            ('following error (rad)', f'{drive.following_error:.6f}'),
+            ('heartbeat age (s)', f'{drive.heartbeat_age:.3f}' if math.isfinite(
+                drive.heartbeat_age) else 'never'),
+            ('boot-ups seen', str(drive.boot_count)),
+            ('position (rad)', f'{drive.position:.6f}'),
+            ('velocity (rad/s)', f'{drive.velocity:.6f}'),
+            ('torque (per mille)', str(torque) if torque is not None else '-'),
+            ('effort (N m)', f'{effort:.4f}'),
+            ('setpoint (rad)', f'{drive.setpoint:.6f}'),
+            ('position (counts)', str(drive.position_counts)
+             if drive.position_counts is not None else '-'),
+            ('target (counts)', str(drive.target_counts)
+             if drive.target_counts is not None else '-'),
+        ]
+        return DiagnosticStatus(
+            level=level, name=f'{prefix}: motor{drive.motor + 1}',
+            message=message, hardware_id=f'node {drive.node_id}',
+            values=[KeyValue(key=k, value=v) for k, v in pairs])
+
+    def _bus_status(self, bus: BusSnapshot, prefix: str, now: float) -> DiagnosticStatus:
+        bad_total = sum(bus.bad_frames.values())
+        if bad_total != self._last_bad_total:
+            self._last_bad_total = bad_total
+            self._last_bad_time = now
+        if bus.missed_syncs != self._last_missed:
+            self._last_missed = bus.missed_syncs
+            self._last_missed_time = now
+        notes = []
+        if bus.state is BusState.LOST:
+            level = DiagnosticStatus.ERROR
+            notes.append(f'bus lost, reopening: {bus.last_error}')
+        elif bus.state is BusState.STOPPED:
+            level = DiagnosticStatus.STALE
+            notes.append('bus stopped')
+        else:
+            level = DiagnosticStatus.OK
+            if bus.state is BusState.ERROR:
+                level = DiagnosticStatus.WARN
+                notes.append(f'bus errors: {bus.last_error}')
+            if now - self._last_bad_time < 5.0:
+                level = DiagnosticStatus.WARN
+                notes.append('bad frames received')
+            if now - self._last_missed_time < 5.0:
+                level = DiagnosticStatus.WARN
+                notes.append('SYNC cycles missed')
+        bits_tx, bits_rx = self.master.traffic_bits()
+        elapsed = max(now - self._started, 1e-9)
+        load = (bits_tx + bits_rx) / elapsed / self._values['can_bitrate']
+        pairs = [
+            ('state', bus.state.value), ('interface', bus.interface), ('channel', bus.channel),
+            ('bitrate (bit/s)', str(self._values['can_bitrate'])),
+            ('SYNC period (s)', f'{self._values["sync_period"]:g}'),
+            ('SYNC cycles', str(bus.sync_cycles)), ('missed SYNCs', str(bus.missed_syncs)),
+            ('frames rx', str(bus.frames_rx)), ('frames tx', str(bus.frames_tx)),
+            ('mean bus load (worst-case bits)', f'{100.0 * load:.1f} %'),
+            ('bad frames', str(bad_total)),
+        ]
+        pairs += [(f'bad frames: {kind}', str(bus.bad_frames.get(kind, 0)))
+                  for kind in (*BAD_FRAME_KINDS, 'handler_error')]
+        pairs += [
+            ('send errors', str(bus.send_errors)), ('receive errors', str(bus.receive_errors)),
+            ('reopen count', str(bus.reopen_count)), ('last error', bus.last_error or 'none'),
+            ('rejected commands', str(bus.rejected_commands)),
+        ]
+        return DiagnosticStatus(
+            level=level, name=f'{prefix}: can bus', message='; '.join(notes) or 'ok',
+            hardware_id=f'{bus.interface}:{bus.channel}',
+            values=[KeyValue(key=k, value=v) for k, v in pairs])
+
+    def diagnostics(self) -> DiagnosticArray:
+        """The current /diagnostics message (drives 1..3, then the bus)."""
+        now = time.monotonic()
+        prefix = self.get_fully_qualified_name().lstrip('/')
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        array.status = [self._drive_status(d, prefix, now) for d in self.master.drive_snapshots()]
+        array.status.append(self._bus_status(self.master.bus_snapshot(), prefix, now))
+        return array
+
+    def _publish_diagnostics(self) -> None:
+        self._diagnostics_pub.publish(self.diagnostics())
+
+    # ================================================================== shutdown
+    def destroy_node(self) -> None:
+        """Halt, then disable the drives; stop SYNC, heartbeat, receiving and the bus."""
+        if not getattr(self, '_destroyed', True):
+            self._destroyed = True
+            self.master.stop()
+            self._publishing = False
+            self._publisher_thread.join(timeout=1.0)
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of the ``can_bridge`` executable."""
+    rclpy.init(args=args)
+    node = None
+    executor = MultiThreadedExecutor(num_threads=4)
+    try:
+        node = CanBridgeNode()
+        executor.add_node(node)
+        # Everything built so far lives as long as the process: keep it out of the
+        # cyclic garbage collector, whose full passes would otherwise stall the SYNC
+        # thread for tens of milliseconds.
+        gc.freeze()
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,519 @@
+"""ROS node ``fault_monitor``: detects a stalled motor and republishes the reduced workspace.
+
+A thin adapter between ROS messages and :class:`~canfield_ros.stall_detector.StallDetector`
+(the detection logic) and :func:`~canfield_ros.workspace.reduced_workspace` (what is still
+reachable). Base angles θ_i in radians (``docs/kinematics-conventions.md``), motors 1..3.
+
+Interface (relative names live in the node's namespace, ``/canfield`` by default)
+----------------------------------------------------------------------------------
+Subscriptions:
+
+- ``joint_states`` and ``joint_setpoints`` (sensor_msgs/JointState, sensor-data QoS): the
+  CAN bridge's measured and streamed values of each SYNC cycle; the two messages of a
+  cycle carry the same ``header.stamp`` and are paired on it.
+- ``/diagnostics`` (diagnostic_msgs/DiagnosticArray): the drive statuses
+  ``<bridge>: motor<i>`` of the bridge (CiA 402 state, statusword, controlword, last
+  EMCY, heartbeat age); other statuses are ignored.
+
+Publications (reliable, transient local, depth 1: late joiners get the current state):
+
+- ``fault`` (diagnostic_msgs/DiagnosticStatus), name ``<namespace>/fault_monitor``
+  (``canfield/fault_monitor``): level ERROR while any motor is stuck, OK otherwise.
+  Values, all strings: ``motor`` (first stuck motor "1".."3" or ""), ``stuck_angle``
+  (rad, ``repr`` float, or ""), ``stuck_motors`` ("1,3"), ``stuck_angles`` (rad,
+  comma-separated), ``cause``, ``time`` (ROS time of the first stuck motor's detection,
+  or of publication when none is stuck, s), ``detection_latency`` (s from the first
+  sample showing the condition to detection, or ""), and the workspace summary
+  ``reachable_fraction`` (share of the upper hemisphere's solid angle), ``tilt_range``,
+  ``azimuth_range`` (an arc low→high, may cross ±π) and ``plunge_range`` ("low,high" in
+  rad / m; "" when nothing is reachable).
+- ``workspace`` (sensor_msgs/PointCloud2, frame ``base_frame_id``): reachable
+  distal-plate centres, float32 fields ``x, y, z, tilt, azimuth, plunge``
+  (:mod:`canfield_ros.workspace_msgs`); nominal at start-up and after ``clear_fault``,
+  reduced for the measured stuck angle on a stall, empty when two or more motors are
+  stuck (the joint is then fixed).
+- ``workspace_marker`` (visualization_msgs/Marker POINTS): the same centres for RViz.
+- ``/diagnostics`` (diagnostic_msgs/DiagnosticArray): the ``fault`` status, on every
+  change and every ``diagnostics_period``.
+
+Service ``clear_fault`` (std_srvs/Trigger): succeeds when no stuck motor's drive still
+reports a fault (latest diagnostics) and no stall evidence is present; it then unlatches
+every stall and republishes ``fault`` (OK) and the nominal workspace. Refused, with the
+reason, otherwise.
+
+Examples
+--------
+::
+
+    ros2 run canfield_ros fault_monitor --ros-args --params-file config/fault_monitor.yaml \\
+        --params-file config/geometry.yaml
+    ros2 topic echo /canfield/fault --qos-durability transient_local
+    ros2 service call /canfield/clear_fault std_srvs/srv/Trigger
+"""
+from __future__ import annotations
+
+import math
+import re
+import time
+from typing import Any
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_sensor_data)
+from sensor_msgs.msg import JointState, PointCloud2
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import Marker
+
+from canfield_ros.config import geometry_from_parameters, limits_from_parameters
+from canfield_ros.stall_detector import (MOTOR_COUNT, FeedbackSample, Stall, StallDetector,
+                                         StallThresholds, drive_report_from_values)
+from canfield_ros.workspace import (ReducedWorkspace, direction_grid, nominal_workspace,
+                                    reduced_workspace)
+from canfield_ros.workspace_msgs import (format_range, marker_from_points,
+                                         point_cloud_from_points, workspace_points,
+                                         workspace_summary)
+
+__all__ = ['FaultMonitorNode', 'main', 'DEFAULT_PARAMETERS', 'FEEDBACK_QOS',
+           'DIAGNOSTICS_QOS', 'STATE_QOS', 'FAULT_VALUE_KEYS', 'JOINT_NAMES']
+
+#: High-rate feedback from the bridge: newest sample wins.
+FEEDBACK_QOS = qos_profile_sensor_data
+#: /diagnostics, as the bridge, diagnostic_aggregator and rqt_robot_monitor use it.
+DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
+#: State that late joiners need (fault, workspace): the latest message is kept.
+STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+#: Joint names of the bridge's JointState messages, motor 1 first.
+JOINT_NAMES = ('theta1', 'theta2', 'theta3')
+
+#: The keys of the ``fault`` status values, in order.
+FAULT_VALUE_KEYS = ('motor', 'stuck_angle', 'stuck_motors', 'stuck_angles', 'cause', 'time',
+                    'detection_latency', 'reachable_fraction', 'tilt_range', 'azimuth_range',
+                    'plunge_range')
+
+#: Thresholds of the stall detector (parameter name = StallThresholds field).
+_THRESHOLD_NAMES = tuple(StallThresholds.ranges())
+
+#: Parameter defaults; equal to config/fault_monitor.yaml and, for the geometry and
+#: limits, config/geometry.yaml (test_fault_monitor_node checks this).
+DEFAULT_PARAMETERS: dict[str, Any] = {
+    **{name: getattr(StallThresholds(), name) for name in _THRESHOLD_NAMES},
+    'base_frame_id': 'canfield_base',
+    'workspace_tilt_samples': 45,
+    'workspace_azimuth_samples': 180,
+    'diagnostics_period': 1.0,
+    'geometry.b': 0.08,
+    'geometry.l': 0.12,
+    'motor_limits.lower': [0.35, 0.35, 0.35],
+    'motor_limits.upper': [3.05, 3.05, 3.05],
+    'plunge_limits.lower': 0.036,
+    'plunge_limits.upper': 0.12,
+}
+
+_THRESHOLD_DESCRIPTIONS = {
+    'following_error_window': '|setpoint - measured| beyond which the following error '
+                              'counts as stall evidence [rad]',
+    'following_error_timeout': 'How long the following error must persist at standstill '
+                               'before the motor is stuck [s]',
+    'stall_velocity': '|measured velocity| below which the motor counts as standing still '
+                      '[rad/s]',
+    'stall_effort': '|effort| at or above which the torque counts as saturated [N m] (the '
+                    'simulated drives saturate at 2000 per mille x 2 N m = 4 N m)',
+    'torque_timeout': 'How long saturated torque must persist at standstill before the '
+                      'motor is stuck [s]',
+    'following_error_min_effort': 'Following-error evidence counts only while |effort| is '
+                                  'at least this [N m] (a halted drive pushes no torque); '
+                                  '0 disables the rule; below stall_effort',
+    'heartbeat_timeout': 'Drive heartbeat age beyond which a drive that has been heard from '
+                         'is dead and its motor stuck at the last measured angle [s]',
+    'max_sample_gap': 'A gap between feedback cycles longer than this restarts the stall '
+                      'evidence [s]',
+}
+
+_STATUS_NAME = re.compile(r': motor([1-9])$')
+_OK_COLOR = (0.1, 0.7, 0.2, 0.8)
+_FAULT_COLOR = (1.0, 0.45, 0.0, 0.9)
+
+
+def _descriptor(description: str, *, read_only: bool = False,
+                float_range: tuple[float, float] | None = None,
+                integer_range: tuple[int, int] | None = None,
+                constraints: str = '') -> ParameterDescriptor:
+    descriptor = ParameterDescriptor(description=description, read_only=read_only,
+                                     additional_constraints=constraints)
+    if float_range is not None:
+        descriptor.floating_point_range = [FloatingPointRange(
+            from_value=float(float_range[0]), to_value=float(float_range[1]), step=0.0)]
+    if integer_range is not None:
+        descriptor.integer_range = [IntegerRange(
+            from_value=int(integer_range[0]), to_value=int(integer_range[1]), step=1)]
+    return descriptor
+
+
+def _descriptors() -> dict[str, ParameterDescriptor]:
+    descriptors = {name: _descriptor(_THRESHOLD_DESCRIPTIONS[name],
+                                     float_range=StallThresholds.ranges()[name])
+                   for name in _THRESHOLD_NAMES}
+    descriptors.update({
+        'base_frame_id': _descriptor('frame_id of the workspace cloud and marker (the base '
+                                     'frame of docs/kinematics-conventions.md)',
+                                     read_only=True),
+        'workspace_tilt_samples': _descriptor('Tilt cells of the workspace grid over the '
+                                              'upper hemisphere', read_only=True,
+                                              integer_range=(1, 1000)),
+        'workspace_azimuth_samples': _descriptor('Azimuth cells of the workspace grid',
+                                                 read_only=True, integer_range=(1, 4000)),
+        'diagnostics_period': _descriptor('Period of the fault status on /diagnostics [s] '
+                                          '(it is also sent on every change)', read_only=True,
+                                          float_range=(0.01, 60.0)),
+        'geometry.b': _descriptor('Hinge spacing b of both plates [m] (config/geometry.yaml)',
+                                  read_only=True, float_range=(1e-6, 100.0)),
+        'geometry.l': _descriptor('Link length l [m] (config/geometry.yaml)', read_only=True,
+                                  float_range=(1e-6, 100.0)),
+        'motor_limits.lower': _descriptor('Lower limit of each base angle theta_i [rad] '
+                                          '(config/geometry.yaml)', read_only=True,
+                                          constraints='3 finite values, each below upper'),
+        'motor_limits.upper': _descriptor('Upper limit of each base angle theta_i [rad] '
+                                          '(config/geometry.yaml)', read_only=True,
+                                          constraints='3 finite values, each above lower'),
+        'plunge_limits.lower': _descriptor('Smallest plunge [m] (config/geometry.yaml)',
+                                           read_only=True, float_range=(0.0, 100.0)),
+        'plunge_limits.upper': _descriptor('Largest plunge [m] (config/geometry.yaml)',
+                                           read_only=True, float_range=(0.0, 100.0)),
+    })
+    return descriptors
+
+
+def _seconds(stamp: Time) -> float:
+    """A builtin_interfaces/Time as seconds."""
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+class FaultMonitorNode(Node):
+    """The fault monitor node (see the module docstring for its interface).
+
+    Parameters
+    ----------
+    node_name : str
+        Node name (default ``fault_monitor``).
+    namespace : str
+        Default namespace ``/canfield``; a ``__ns`` remap on the command line wins.
+    **kwargs
+        Passed to :class:`rclpy.node.Node` (e.g. ``context``, ``parameter_overrides``).
+
+    Attributes
+    ----------
+    detector : StallDetector
+        The detection state (read it, do not feed it from outside).
+    last_workspace_seconds : float
+        Wall-clock time from the last detection to its workspace cloud being published
+        (compute, conversion, the fault message before it), s.
+    """
+
+    def __init__(self, *, node_name: str = 'fault_monitor', namespace: str = '/canfield',
+                 **kwargs: Any) -> None:
+        super().__init__(node_name, namespace=namespace, **kwargs)
+        descriptors = _descriptors()
+        for name, default in DEFAULT_PARAMETERS.items():
+            self.declare_parameter(name, default, descriptors[name])
+        values = {name: self.get_parameter(name).value for name in DEFAULT_PARAMETERS}
+        thresholds = StallThresholds(**{name: values[name] for name in _THRESHOLD_NAMES})
+        self._geometry = geometry_from_parameters(values)
+        self._limits = limits_from_parameters(values, self._geometry)
+        self._frame_id = str(values['base_frame_id'])
+        if not self._frame_id:
+            raise ValueError('parameter base_frame_id = "" must name a frame')
+        self._grid = direction_grid(int(values['workspace_tilt_samples']),
+                                    int(values['workspace_azimuth_samples']))
+        self.detector = StallDetector(thresholds)
+        self._nominal = nominal_workspace(self._geometry, self._limits, self._grid)
+        self._nominal_points = workspace_points(self._nominal)
+        self._nominal_summary = workspace_summary(self._nominal)
+        self._status_name = f'{self.get_namespace().strip("/")}/{self.get_name()}'.lstrip('/')
+        self._status = DiagnosticStatus()
+        self.last_workspace_seconds = math.nan
+
+        self._states: JointState | None = None
+        self._setpoints: JointState | None = None
+        self._last_paired: int | None = None
+        # Motor -> (ROS time of detection, detection latency), s.
+        self._detections: dict[int, tuple[float, float]] = {}
+
+        self._fault_pub = self.create_publisher(DiagnosticStatus, 'fault', STATE_QOS)
+        self._cloud_pub = self.create_publisher(PointCloud2, 'workspace', STATE_QOS)
+        self._marker_pub = self.create_publisher(Marker, 'workspace_marker', STATE_QOS)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
+                                                      DIAGNOSTICS_QOS)
+        self.create_subscription(JointState, 'joint_states', self._on_joint_states,
+                                 FEEDBACK_QOS)
+        self.create_subscription(JointState, 'joint_setpoints', self._on_joint_setpoints,
+                                 FEEDBACK_QOS)
+        self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics,
+                                 DIAGNOSTICS_QOS)
+        self.create_service(Trigger, 'clear_fault', self._on_clear_fault)
+        self.create_timer(float(values['diagnostics_period']), self._publish_diagnostics)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        self._publish_nominal()
+        self.get_logger().info(
+            f'fault monitor up: nominal workspace {100 * self._nominal.reachable_fraction:.1f} % '
+            f'of the hemisphere on a {self._grid.shape[0]}x{self._grid.shape[1]} grid; stall '
+            f'on following error > {thresholds.following_error_window:g} rad for '
+            f'{thresholds.following_error_timeout:g} s or torque >= '
+            f'{thresholds.stall_effort:g} N m for {thresholds.torque_timeout:g} s at '
+            f'|v| < {thresholds.stall_velocity:g} rad/s, or on the drives\' reports')
+
+    # ================================================================== parameters
+    def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        changes = {p.name: p.value for p in parameters if p.name in _THRESHOLD_NAMES}
+        try:
+            thresholds = self.detector.thresholds.updated(**changes)
+        except (ValueError, TypeError) as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        self.detector.thresholds = thresholds
+        return SetParametersResult(successful=True)
+
+    # ================================================================== inputs
+    def _order(self, msg: JointState, what: str) -> np.ndarray | None:
+        """Index array from message order to motor order, or None (logged) if unusable."""
+        if not msg.name:
+            return np.arange(MOTOR_COUNT)
+        names = list(msg.name)
+        if sorted(names) != sorted(JOINT_NAMES):
+            self.get_logger().warning(f'{what}: joint names {names} are not {list(JOINT_NAMES)};'
+                                      ' ignored', throttle_duration_sec=5.0)
+            return None
+        return np.array([names.index(n) for n in JOINT_NAMES], dtype=np.intp)
+
+    @staticmethod
+    def _column(values: Any, order: np.ndarray) -> np.ndarray:
+        array = np.asarray(values, dtype=np.float64)
+        if array.shape != (MOTOR_COUNT,):
+            return np.full(MOTOR_COUNT, np.nan)
+        return array[order]
+
+    def _on_joint_states(self, msg: JointState) -> None:
+        self._states = msg
+        self._pair(from_setpoints=False)
+
+    def _on_joint_setpoints(self, msg: JointState) -> None:
+        self._setpoints = msg
+        self._pair(from_setpoints=True)
+
+    def _pair(self, from_setpoints: bool) -> None:
+        """Feed the detector once both messages of a SYNC cycle (same stamp) are in.
+
+        Unstamped messages (stamp zero, e.g. from ``ros2 topic pub``) are paired on
+        every setpoint message, with the time of arrival.
+        """
+        states, setpoints = self._states, self._setpoints
+        if states is None or setpoints is None:
+            return
+        stamp = states.header.stamp.sec * 1_000_000_000 + states.header.stamp.nanosec
+        other = setpoints.header.stamp.sec * 1_000_000_000 + setpoints.header.stamp.nanosec
+        if stamp != other:
+            return
+        if stamp == 0:
+            if not from_setpoints:
+                return
+        elif stamp == self._last_paired:
+            return
+        self._last_paired = stamp
+        state_order = self._order(states, 'joint_states')
+        setpoint_order = self._order(setpoints, 'joint_setpoints')
+        if state_order is None or setpoint_order is None:
+            return
+        if len(states.position) != MOTOR_COUNT:
+            self.get_logger().warning(f'joint_states has {len(states.position)} positions, '
+                                      f'not {MOTOR_COUNT}; ignored', throttle_duration_sec=5.0)
+            return
+        position = self._column(states.position, state_order)
+        sample = FeedbackSample.from_arrays(
+            stamp * 1e-9 if stamp else self.get_clock().now().nanoseconds * 1e-9,
+            position, self._column(states.velocity, state_order),
+            self._column(setpoints.position, setpoint_order),
+            self._column(states.effort, state_order))
+        stalls = self.detector.update_feedback(sample)
+        if stalls:
+            self._on_stalls(stalls)
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        stamp = _seconds(msg.header.stamp) or self.get_clock().now().nanoseconds * 1e-9
+        stalls: list[Stall] = []
+        for status in msg.status:
+            match = _STATUS_NAME.search(status.name)
+            if match is None or status.name == self._status_name:
+                continue
+            motor = int(match.group(1))
+            if motor > MOTOR_COUNT:
+                continue
+            report = drive_report_from_values({kv.key: kv.value for kv in status.values})
+            stalls += self.detector.update_drive_report(motor, report, stamp)
+        if stalls:
+            self._on_stalls(stalls)
+
+    # ================================================================== outputs
+    def _on_stalls(self, stalls: list[Stall]) -> None:
+        now = self.get_clock().now().nanoseconds * 1e-9
+        for stall in stalls:
+            self._detections[stall.motor] = (now, max(now - stall.onset, 0.0))
+            self.get_logger().error(
+                f'motor {stall.motor} stuck at {stall.angle:.4f} rad: {stall.description} '
+                f'(detected {max(now - stall.onset, 0.0) * 1e3:.0f} ms after onset)')
+        self._publish_fault(now)
+
+    def _publish_nominal(self) -> None:
+        now = self.get_clock().now().nanoseconds * 1e-9
+        self._status = self._make_status(now, [], self._nominal_summary,
+                                         f'no motor stuck; nominal workspace '
+                                         f'{100 * self._nominal.reachable_fraction:.1f} % of '
+                                         'the hemisphere')
+        self._publish(self._nominal_points, _OK_COLOR, 'nominal')
+
+    def _publish_fault(self, now: float) -> None:
+        started = time.perf_counter()
+        stalls = list(self.detector.stalls)
+        first = stalls[0]
+        workspace: ReducedWorkspace | None = None
+        if len(stalls) == 1 and math.isfinite(first.angle):
+            workspace = reduced_workspace(self._geometry, self._limits, first.motor,
+                                          first.angle, self._grid)
+            points = workspace_points(workspace)
+            summary = workspace_summary(workspace)
+            message = (f'motor {first.motor} stuck at {first.angle:.4f} rad '
+                       f'({first.description}); reduced workspace '
+                       f'{100 * workspace.reachable_fraction:.1f} % of the hemisphere')
+        else:
+            points = np.zeros((0, 6))
+            summary = {'reachable_fraction': 0.0, 'tilt_range': None, 'azimuth_range': None,
+                       'plunge_range': None}
+            if len(stalls) > 1:
+                message = (f'motors {",".join(str(s.motor) for s in stalls)} stuck: the joint '
+                           'is fixed, no workspace left')
+            else:
+                message = (f'motor {first.motor} stuck at an unknown angle '
+                           f'({first.description}): workspace unknown')
+        self._status = self._make_status(now, stalls, summary, message)
+        # The fault goes out first: the controller switches mode on it.
+        self._fault_pub.publish(self._status)
+        stamp = self.get_clock().now().to_msg()
+        self._cloud_pub.publish(point_cloud_from_points(points, self._frame_id, stamp))
+        self.last_workspace_seconds = time.perf_counter() - started
+        kind = 'reduced' if workspace is not None else 'none'
+        self._marker_pub.publish(marker_from_points(points, self._frame_id, stamp,
+                                                    namespace=f'workspace_{kind}',
+                                                    color=_FAULT_COLOR))
+        self._publish_diagnostics()
+
+    def _make_status(self, now: float, stalls: list[Stall], summary: dict[str, Any],
+                     message: str) -> DiagnosticStatus:
+        if stalls:
+            first = stalls[0]
+            causes = [f'motor {s.motor}: {s.description}' for s in stalls]
+            if len(stalls) > 1:
+                causes.append(f'{len(stalls)} motors stuck: the joint is fixed')
+            values = {
+                'motor': str(first.motor),
+                'stuck_angle': repr(float(first.angle)),
+                'stuck_motors': ','.join(str(s.motor) for s in stalls),
+                'stuck_angles': ','.join(repr(float(s.angle)) for s in stalls),
+                'cause': first.description if len(stalls) == 1 else '; '.join(causes),
+                'time': repr(self._detections[first.motor][0]),
+                'detection_latency': repr(self._detections[first.motor][1]),
+            }
+            level = DiagnosticStatus.ERROR
+        else:
+            values = {key: '' for key in ('motor', 'stuck_angle', 'stuck_motors',
+                                          'stuck_angles', 'cause', 'detection_latency')}
+            values['time'] = repr(now)
+            level = DiagnosticStatus.OK
+        values['reachable_fraction'] = repr(float(summary['reachable_fraction']))
+        for key in ('tilt_range', 'azimuth_range', 'plunge_range'):
+            values[key] = format_range(summary[key])
+        return DiagnosticStatus(level=level, name=self._status_name, message=message,
+                                hardware_id='canfield joint',
+                                values=[KeyValue(key=k, value=values[k])
+                                        for k in FAULT_VALUE_KEYS])
+
+    def _publish(self, points: np.ndarray, color: tuple[float, float, float, float],
+                 kind: str) -> None:
+        self._fault_pub.publish(self._status)
+        stamp = self.get_clock().now().to_msg()
+        self._cloud_pub.publish(point_cloud_from_points(points, self._frame_id, stamp))
+        self._marker_pub.publish(marker_from_points(points, self._frame_id, stamp,
+                                                    namespace=f'workspace_{kind}',
+                                                    color=color))
+        self._publish_diagnostics()
+
+    def _publish_diagnostics(self) -> None:
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        array.status = [self._status]
+        self._diagnostics_pub.publish(array)
+
+    # ================================================================== service
+    def _on_clear_fault(self, request: Trigger.Request, response: Trigger.Response
+                        ) -> Trigger.Response:
+        stalls = self.detector.stalls
+        if not stalls:
+            response.success = True
+            response.message = 'no motor is stuck; nothing to clear'
+            return response
+        refusals = []
+        for stall in stalls:
+            report, _ = self.detector.latest_report(stall.motor)
+            if report is None:
+                refusals.append(f'motor {stall.motor}: no drive report received yet')
+                continue
+            evidence = self.detector.evidence(stall.motor)
+            if evidence is not None:
+                refusals.append(f'motor {stall.motor}: {evidence}')
+        if refusals:
+            response.success = False
+            response.message = ('fault not cleared: ' + '; '.join(refusals)
+                                + ' (recover the drive first, e.g. the bridge\'s recover '
+                                'service)')
+            self.get_logger().warning(response.message, throttle_duration_sec=1.0)
+            return response
+        motors = ','.join(str(s.motor) for s in stalls)
+        self.detector.clear()
+        self._detections.clear()
+        self._publish_nominal()
+        response.success = True
+        response.message = f'fault cleared on motor(s) {motors}; nominal workspace republished'
+        self.get_logger().info(response.message)
+        return response
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of the ``fault_monitor`` executable."""
+    rclpy.init(args=args)
+    node = None
+    executor = SingleThreadedExecutor()
+    try:
+        node = FaultMonitorNode()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

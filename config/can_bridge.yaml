@@ -1,0 +1,22 @@
+# CAN bridge node (can_bridge): streams base-angle setpoints to the CiA 402 drives.
+# Shared drive and unit parameters (node_ids, counts_per_rev, gear_ratio, direction,
+# zero_offset, rated_torque, master_node_id, master_heartbeat_period_ms) are in
+# drives.yaml; motor_limits also in geometry.yaml (same values). Angles in radians (θ_i).
+/canfield/can_bridge:
+  ros__parameters:
+    can_interface: virtual          # socketcan | virtual | udp_multicast (read-only)
+    can_channel: canfield           # vcan0 for socketcan; any name or a multicast group
+    can_bitrate: 1000000            # [bit/s]; SocketCAN bit rates are set with `ip link`
+    sync_period: 0.01               # SYNC and setpoint period [s], 0.0005..0.1 (read-only)
+    heartbeat_timeout: 0.35         # drive heartbeat older than this: diagnostics STALE [s]
+    heartbeat_fault_timeout: 1.0    # ... older than this: diagnostics ERROR [s]
+    motor_limits:
+      lower: [0.35, 0.35, 0.35]     # [rad]; commands outside are rejected
+      upper: [3.05, 3.05, 3.05]     # [rad]
+    max_velocity: [2.0, 2.0, 2.0]         # setpoint velocity limit [rad/s]
+    max_acceleration: [10.0, 10.0, 10.0]  # setpoint acceleration limit [rad/s²]
+    following_error_warn: 0.1       # |setpoint − measured| for WARN [rad]
+    following_error_fault: 0.3      # |setpoint − measured| for ERROR [rad]
+    auto_enable: false              # enable the drives at start-up (read-only)
+    state_change_timeout: 2.0       # longest wait of enable/disable/halt/recover [s]
+    diagnostics_period: 0.1         # /diagnostics period [s] (read-only)

@@ -1,0 +1,320 @@
+#!/usr/bin/env python3
+"""Benchmark of the CAN bridge's bus master: SYNC jitter, command latency, bus load.
+
+Not a test: it prints figures. Every run streams a trajectory to three simulated drives
+(:class:`~canfield_ros.drive_sim.DriveSimulator`) through
+:class:`~canfield_ros.bridge_master.BridgeMaster`, the CAN core of the ``can_bridge``
+node, and measures
+
+- **SYNC period jitter**: |interval between consecutive SYNC sends − period|, p50, p99
+  and max over ``--cycles`` cycles (default 10⁴), plus missed (skipped) cycles; at
+  100 Hz, 500 Hz and 1 kHz in one process (``virtual`` bus), and across processes
+  (``udp_multicast``: master here, simulator and a SYNC listener in two subprocesses;
+  the listener gives the jitter as received in another process);
+- **command → RPDO latency**: from a command accepted by the master (``submit_target``)
+  to the first RPDO that carries it, p50 and p99; with ``--ros`` (inside the network
+  namespace) also from a ``joint_command`` published by another ROS node to that RPDO on
+  the bus, through a ``CanBridgeNode`` in this process;
+- **frames per second** on the bus against the ~8,000 frames/s of a 1 Mbit/s bus, and
+  the bus load from worst-case frame lengths.
+
+Usage (udp_multicast and ``--ros`` only inside a private network namespace)::
+
+    unshare -rn sh -c 'ip link set lo up; ip route add 224.0.0.0/4 dev lo; \\
+        CANFIELD_NETNS=1 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \\
+        .venv/bin/python scripts/bench_can.py --ros'
+    .venv/bin/python scripts/bench_can.py --cycles 2000 --no-multiprocess   # quick look
+"""
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from canfield_ros.bridge_master import BridgeMaster, DriveConfig, frame_bits  # noqa: E402
+from canfield_ros.canopen_protocol import MotorUnits  # noqa: E402
+from canfield_ros.drive_sim import DriveSimulator  # noqa: E402
+from canfield_ros.setpoint_stream import MotionLimits  # noqa: E402
+
+UNITS = MotorUnits(1048576, 100.0, 1, 0.0)  # config/drives.yaml
+DRIVES = [DriveConfig(node, UNITS) for node in (1, 2, 3)]
+FRAME_BUDGET = 8000       # frames/s of a 1 Mbit/s bus with 8-byte frames, roughly
+BITRATE = 1_000_000
+
+# A SYNC listener for another process: records SYNC arrival times on udp_multicast.
+LISTENER = textwrap.dedent('''
+    import json, sys, time
+    from canfield_ros.can_bus import open_bus
+    bus = open_bus('udp_multicast', sys.argv[1])
+    stamps, frames, deadline = [], 0, time.monotonic() + float(sys.argv[2])
+    print('ready', flush=True)
+    while time.monotonic() < deadline:
+        msg = bus.recv(timeout=0.1)
+        if msg is None:
+            continue
+        frames += 1
+        if msg.arbitration_id == 0x080:
+            stamps.append(time.monotonic())
+    bus.shutdown()
+    json.dump({'sync': stamps, 'frames': frames}, open(sys.argv[3], 'w'))
+''')
+SIMULATOR = textwrap.dedent('''
+    import sys, time
+    from canfield_ros.drive_sim import DriveSimulator
+    sim = DriveSimulator(interface='udp_multicast', channel=sys.argv[1]).start()
+    print('ready', flush=True)
+    time.sleep(float(sys.argv[2]))
+    sim.stop()
+''')
+
+
+def jitter_stats(intervals: np.ndarray, period: float) -> dict[str, float]:
+    """p50/p99/max of |interval − period| in ms."""
+    deviation = np.abs(np.asarray(intervals) - period) * 1e3
+    if deviation.size == 0:
+        return {'p50': float('nan'), 'p99': float('nan'), 'max': float('nan')}
+    return {'p50': float(np.percentile(deviation, 50)),
+            'p99': float(np.percentile(deviation, 99)), 'max': float(deviation.max())}
+
+
+def make_master(interface: str, channel: str, period: float,
+                max_acceleration: float = 10.0) -> BridgeMaster:
+    return BridgeMaster(interface=interface, channel=channel, bitrate=BITRATE, drives=DRIVES,
+                        limits=MotionLimits.uniform(0.35, 3.05, 2.0, max_acceleration),
+                        sync_period=period)
+
+
+def exercise(master: BridgeMaster, cycles: int, period: float, rng: np.random.Generator
+             ) -> tuple[float, int]:
+    """Enable, then keep streaming while submitting new targets at random times.
+
+    Returns the wall time of the measurement and the frames counted in it.
+    """
+    outcome = master.enable(timeout=5.0)
+    if not outcome.success:
+        raise RuntimeError(f'enable failed: {outcome.message}')
+    gc.freeze()    # as can_bridge's main() does once set up
+    master.reset_statistics()
+    start = time.monotonic()
+    before = master.bus_snapshot()
+    end = start + cycles * period
+    while time.monotonic() < end:
+        # Commands land at random phases of the SYNC cycle (for the latency figure).
+        time.sleep(rng.uniform(0.02, 0.06))
+        master.submit_target(rng.uniform(1.5, 2.5, 3))
+    after = master.bus_snapshot()
+    frames = (after.frames_tx - before.frames_tx) + (after.frames_rx - before.frames_rx)
+    return time.monotonic() - start, frames
+
+
+def run_in_process(rate: float, cycles: int, rng: np.random.Generator) -> dict:
+    period = 1.0 / rate
+    channel = f'bench-{uuid.uuid4().hex[:8]}'
+    sim = DriveSimulator(interface='virtual', channel=channel).start()
+    master = make_master('virtual', channel, period)
+    master.start()
+    try:
+        time.sleep(0.3)
+        elapsed, frames = exercise(master, cycles, period, rng)
+        intervals = master.sync_intervals()
+        bits_tx, bits_rx = master.traffic_bits()
+        result = {
+            'setup': 'one process, virtual', 'rate': rate, 'cycles': len(intervals),
+            'missed': master.bus_snapshot().missed_syncs,
+            'jitter': jitter_stats(intervals, period),
+            'latency': np.percentile(master.command_latencies(), [50, 99]) * 1e3,
+            'frames_per_s': frames / elapsed,
+            'cycle_p99_ms': float(np.percentile(master.cycle_durations(), 99) * 1e3),
+        }
+    finally:
+        master.stop()
+        sim.stop()
+    return result
+
+
+def run_multiprocess(rate: float, cycles: int, rng: np.random.Generator) -> dict:
+    period = 1.0 / rate
+    channel = f'bench-{uuid.uuid4().hex[:8]}'
+    duration = cycles * period + 3.0
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / 'listener.json'
+        env = dict(os.environ, PYTHONPATH=str(REPO))
+        sim = subprocess.Popen([sys.executable, '-c', SIMULATOR, channel, str(duration + 3)],
+                               stdout=subprocess.PIPE, text=True, env=env)
+        listener = subprocess.Popen([sys.executable, '-c', LISTENER, channel,
+                                     str(duration + 1), str(out)],
+                                    stdout=subprocess.PIPE, text=True, env=env)
+        for process in (sim, listener):
+            if process.stdout.readline().strip() != 'ready':
+                raise RuntimeError('a subprocess did not start')
+        master = make_master('udp_multicast', channel, period)
+        master.start()
+        try:
+            time.sleep(0.5)
+            elapsed, frames = exercise(master, cycles, period, rng)
+            intervals = master.sync_intervals()
+            missed = master.bus_snapshot().missed_syncs
+            latency = np.percentile(master.command_latencies(), [50, 99]) * 1e3
+            cycle_p99 = float(np.percentile(master.cycle_durations(), 99) * 1e3)
+        finally:
+            master.stop()
+        listener.wait(timeout=duration + 30)
+        sim.wait(timeout=duration + 30)
+        received = json.loads(out.read_text())
+    stamps = np.array(received['sync'])
+    remote = np.diff(stamps)
+    remote = remote[remote < 5 * period]   # drop the gap before/after the run
+    return {
+        'setup': 'processes, udp_multicast', 'rate': rate, 'cycles': len(intervals),
+        'missed': missed, 'jitter': jitter_stats(intervals, period),
+        'remote_jitter': jitter_stats(remote[-len(intervals):], period),
+        'latency': latency, 'frames_per_s': frames / elapsed, 'cycle_p99_ms': cycle_p99,
+    }
+
+
+def rpdo_angle(msg) -> float:
+    """Target position of an RPDO1 frame, rad."""
+    return int.from_bytes(msg.data[2:6], 'little', signed=True) * UNITS.radians_per_count
+
+
+def run_ros_latency(rate: float, commands: int, rng: np.random.Generator) -> dict:
+    """joint_command published by another node → first RPDO carrying it, on the bus."""
+    import can
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+
+    from canfield_ros.can_bridge import CanBridgeNode
+
+    period = 1.0 / rate
+    channel = f'bench-{uuid.uuid4().hex[:8]}'
+    context = Context()
+    rclpy.init(context=context)
+    sim = DriveSimulator(interface='virtual', channel=channel).start()
+    recorder = can.Bus(interface='virtual', channel=channel)
+    bridge = CanBridgeNode(context=context, parameter_overrides=[
+        Parameter('can_channel', value=channel), Parameter('sync_period', value=period),
+        Parameter('max_acceleration', value=[1000.0] * 3)])
+    probe = rclpy.create_node('bench_probe', namespace='/canfield', context=context)
+    publisher = probe.create_publisher(JointState, 'joint_command', 10)
+    executor = MultiThreadedExecutor(num_threads=4, context=context)
+    executor.add_node(bridge)
+    executor.add_node(probe)
+    import threading
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    latencies = []
+    try:
+        time.sleep(1.0)
+        outcome = bridge.master.enable(timeout=5.0)
+        if not outcome.success:
+            raise RuntimeError(outcome.message)
+        time.sleep(0.5)
+        while publisher.get_subscription_count() == 0:
+            time.sleep(0.05)
+        low = True
+        for _ in range(commands):
+            # Small steps, far apart: the stream is at rest when the next command comes.
+            time.sleep(rng.uniform(0.05, 0.08))
+            previous = None
+            while (msg := recorder.recv(timeout=0.0)) is not None:
+                if msg.arbitration_id == 0x201:
+                    previous = rpdo_angle(msg)
+            target = 2.0 if low else 2.01
+            low = not low
+            sent = time.time()
+            publisher.publish(JointState(name=['theta1', 'theta2', 'theta3'],
+                                         position=[target] * 3))
+            # The first RPDO to node 1 whose target moves toward the new goal.
+            deadline = time.monotonic() + 1.0
+            while time.monotonic() < deadline:
+                msg = recorder.recv(timeout=0.05)
+                if msg is None or msg.arbitration_id != 0x201:
+                    continue
+                position = rpdo_angle(msg)
+                if previous is not None and (position - previous) * (target - previous) > 0:
+                    latencies.append(msg.timestamp - sent)
+                    break
+                previous = position
+        internal = bridge.master.command_latencies()
+    finally:
+        executor.shutdown(timeout_sec=2.0)
+        bridge.destroy_node()
+        probe.destroy_node()
+        sim.stop()
+        recorder.shutdown()
+        context.try_shutdown()
+    return {'rate': rate, 'count': len(latencies),
+            'ros': np.percentile(latencies, [50, 99]) * 1e3,
+            'internal': np.percentile(internal, [50, 99]) * 1e3}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--cycles', type=int, default=10_000,
+                        help='SYNC cycles per run (default 10000)')
+    parser.add_argument('--rates', type=float, nargs='+', default=[100.0, 500.0, 1000.0])
+    parser.add_argument('--multiprocess-rates', type=float, nargs='+', default=[100.0, 500.0])
+    parser.add_argument('--no-multiprocess', action='store_true',
+                        help='skip the udp_multicast runs')
+    parser.add_argument('--ros', action='store_true',
+                        help='also measure joint_command → RPDO through a CanBridgeNode')
+    parser.add_argument('--seed', type=int, default=0)
+    args = parser.parse_args(argv)
+    in_netns = os.environ.get('CANFIELD_NETNS') == '1'
+    if (not args.no_multiprocess or args.ros) and not in_netns:
+        parser.error('udp_multicast and ROS runs must run inside the private network '
+                     'namespace (see the usage above), or pass --no-multiprocess')
+    rng = np.random.default_rng(args.seed)
+    results = [run_in_process(rate, args.cycles, rng) for rate in args.rates]
+    if not args.no_multiprocess:
+        results += [run_multiprocess(rate, args.cycles, rng)
+                    for rate in args.multiprocess_rates]
+
+    per_cycle_bits = frame_bits(0) + 3 * (frame_bits(6) * 3)
+    print(f'\nSYNC jitter = |SYNC interval - period| (ms), {args.cycles} cycles per run, '
+          'three simulated drives, a trajectory streaming')
+    header = (f'{"setup":<26}{"rate":>7}{"cycles":>8}{"missed":>8}{"p50":>8}{"p99":>8}'
+              f'{"max":>8}{"rx p99":>8}{"rx max":>8}{"cmd p50":>9}{"cmd p99":>9}'
+              f'{"cycle p99":>10}{"frames/s":>10}{"budget":>8}')
+    print(header)
+    print('-' * len(header))
+    for r in results:
+        remote = r.get('remote_jitter')
+        print(f'{r["setup"]:<26}{r["rate"]:>6.0f}H{r["cycles"]:>8}{r["missed"]:>8}'
+              f'{r["jitter"]["p50"]:>8.3f}{r["jitter"]["p99"]:>8.3f}{r["jitter"]["max"]:>8.3f}'
+              + (f'{remote["p99"]:>8.3f}{remote["max"]:>8.3f}' if remote else f'{"-":>8}{"-":>8}')
+              + f'{r["latency"][0]:>9.3f}{r["latency"][1]:>9.3f}{r["cycle_p99_ms"]:>10.3f}'
+              f'{r["frames_per_s"]:>10.0f}{100 * r["frames_per_s"] / FRAME_BUDGET:>7.0f}%')
+    print('\nrx: SYNC intervals as received by another process. cmd: command accepted by '
+          'the master -> first RPDO carrying it (ms). cycle: SYNC -> last RPDO sent (ms).')
+    print(f'Frames per SYNC cycle: 1 SYNC + 3 RPDO1 + 3 TPDO1 + 3 TPDO2 = 10 '
+          f'(+ heartbeats); worst-case {per_cycle_bits} bits, i.e. '
+          f'{per_cycle_bits * 1000 / BITRATE * 100:.0f} % of 1 Mbit/s at 1 kHz.')
+    if args.ros:
+        for rate in (100.0, 1000.0):
+            r = run_ros_latency(rate, 150, rng)
+            print(f'joint_command -> RPDO on the bus at {rate:.0f} Hz ({r["count"]} commands): '
+                  f'p50 {r["ros"][0]:.3f} ms, p99 {r["ros"][1]:.3f} ms '
+                  f'(target <= {1e3 / rate + 2:.1f} ms); accepted -> RPDO p50 '
+                  f'{r["internal"][0]:.3f} ms, p99 {r["internal"][1]:.3f} ms')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

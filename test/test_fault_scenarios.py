@@ -1,0 +1,302 @@
+"""End to end: drive simulator + CAN bridge + fault monitor in one process.
+
+Each test gets its own python-can ``virtual`` channel, a :class:`DriveSimulator` on it, a
+:class:`CanBridgeNode`, a :class:`FaultMonitorNode` and a probe node (the role of the
+controller: commands, the ``fault``/``workspace`` subscriptions, service clients), spun
+by a multi-threaded executor in a background thread. Faults are injected into the
+simulated drives; the tests check what the monitor publishes.
+
+Run inside the private network namespace (see conftest.py)::
+
+    unshare -rn sh -c 'ip link set lo up; ip route add 224.0.0.0/4 dev lo; \
+        CANFIELD_NETNS=1 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
+        .venv/bin/python -m pytest test/test_fault_scenarios.py -q'
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+import uuid
+from typing import Any, Callable
+
+import numpy as np
+import pytest
+
+from canfield_ros.config import load_geometry_and_limits
+
+JOINTS = ['theta1', 'theta2', 'theta3']
+COUNT = 2 * math.pi / (1048576 * 100)  # rad per encoder count (config/drives.yaml)
+
+
+class Scenario:
+    """Simulator, bridge, fault monitor and a probe node on one virtual CAN channel."""
+
+    def __init__(self, context: Any, bridge_overrides: dict[str, Any] | None = None) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticStatus
+        from rclpy.executors import MultiThreadedExecutor
+        from rclpy.parameter import Parameter
+        from sensor_msgs.msg import JointState, PointCloud2
+        from std_srvs.srv import Trigger
+
+        from canfield_ros.can_bridge import CanBridgeNode
+        from canfield_ros.drive_sim import DriveSimulator
+        from canfield_ros.fault_monitor import STATE_QOS, FaultMonitorNode
+
+        self.channel = f'fault-{uuid.uuid4().hex[:10]}'
+        self.sim = DriveSimulator(interface='virtual', channel=self.channel).start()
+        overrides = {'can_interface': 'virtual', 'can_channel': self.channel,
+                     **(bridge_overrides or {})}
+        self.bridge = CanBridgeNode(
+            context=context,
+            parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
+        self.monitor = FaultMonitorNode(context=context)
+        self.probe = rclpy.create_node('scenario_probe', namespace='/canfield', context=context)
+        self.lock = threading.RLock()
+        self.faults: list[tuple[float, Any]] = []
+        self.clouds: list[tuple[float, Any]] = []
+        self.probe.create_subscription(DiagnosticStatus, 'fault', self._record(self.faults),
+                                       STATE_QOS)
+        self.probe.create_subscription(PointCloud2, 'workspace', self._record(self.clouds),
+                                       STATE_QOS)
+        self.command_pub = self.probe.create_publisher(JointState, 'joint_command', 10)
+        # The bridge's services are private to it; clear_fault is the monitor's.
+        self.clients = {name: self.probe.create_client(Trigger, service) for name, service in (
+            ('enable', 'can_bridge/enable'), ('halt', 'can_bridge/halt'),
+            ('recover', 'can_bridge/recover'), ('clear_fault', 'clear_fault'))}
+        self.executor = MultiThreadedExecutor(num_threads=4, context=context)
+        for node in (self.bridge, self.monitor, self.probe):
+            self.executor.add_node(node)
+        self.spinning = True
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+        self.wait_for(lambda: self.faults and self.clouds, 5.0, 'the nominal workspace')
+
+    def _spin(self) -> None:
+        while self.spinning:
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def close(self) -> None:
+        self.spinning = False  # stop spinning before the executor goes away
+        self.thread.join(timeout=2.0)
+        self.executor.shutdown(timeout_sec=2.0)
+        for node in (self.probe, self.monitor, self.bridge):
+            node.destroy_node()
+        self.sim.stop()
+
+    def _record(self, bucket: list) -> Callable[[Any], None]:
+        def callback(msg: Any) -> None:
+            with self.lock:
+                bucket.append((time.monotonic(), msg))
+        return callback
+
+    # -- helpers ---------------------------------------------------------------------
+    def wait_for(self, predicate: Callable[[], Any], timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self.lock:
+                if predicate():
+                    return
+            time.sleep(0.005)
+        with self.lock:
+            assert predicate(), f'timed out after {timeout} s waiting for {what}'
+
+    def call(self, name: str, timeout: float = 5.0) -> Any:
+        from std_srvs.srv import Trigger
+
+        client = self.clients[name]
+        assert client.wait_for_service(timeout_sec=5.0), f'service {name} not available'
+        future = client.call_async(Trigger.Request())
+        deadline = time.monotonic() + timeout
+        while not future.done() and time.monotonic() < deadline:
+            time.sleep(0.005)
+        assert future.done(), f'service {name} did not answer in {timeout} s'
+        return future.result()
+
+    def enable(self) -> None:
+        response = self.call('enable')
+        assert response.success, response.message
+
+    def command(self, positions) -> None:
+        from sensor_msgs.msg import JointState
+
+        self.command_pub.publish(JointState(name=JOINTS, position=[float(p) for p in positions]))
+
+    def true_angle(self, motor: int) -> float:
+        return self.sim.drive(motor).true_angle
+
+    def true_angles(self) -> np.ndarray:
+        return np.array([self.true_angle(k) for k in (1, 2, 3)])
+
+    def wait_until_at(self, positions, timeout: float = 5.0) -> None:
+        self.wait_for(lambda: np.allclose(self.true_angles(), positions, atol=2e-3), timeout,
+                      f'the motors at {positions}')
+
+    def fault(self) -> tuple[float, Any]:
+        with self.lock:
+            return self.faults[-1]
+
+    def values(self) -> dict[str, str]:
+        return {kv.key: kv.value for kv in self.fault()[1].values}
+
+    def level(self) -> int:
+        return self.fault()[1].level[0]
+
+    def stuck(self) -> str:
+        return self.values()['stuck_motors']
+
+
+@pytest.fixture
+def scenario(ros_context):
+    s = Scenario(ros_context)
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+def reduced_points(motor: int, angle: float) -> np.ndarray:
+    from canfield_ros.workspace import direction_grid, reduced_workspace
+    from canfield_ros.workspace_msgs import workspace_points
+
+    geometry, limits = load_geometry_and_limits()
+    return workspace_points(reduced_workspace(geometry, limits, motor, angle,
+                                              direction_grid(45, 180)))
+
+
+def check_fault_and_workspace(scenario: Scenario, motor: int, angle: float) -> dict[str, str]:
+    """The fault names ``motor`` stuck at ~``angle``; the cloud is the core's answer."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    from canfield_ros.workspace_msgs import points_from_point_cloud
+
+    scenario.wait_for(lambda: scenario.stuck() == str(motor), 3.0, f'motor {motor} stuck')
+    values = scenario.values()
+    assert scenario.level() == DiagnosticStatus.ERROR[0]
+    assert values['motor'] == str(motor)
+    stuck_angle = float(values['stuck_angle'])
+    # Where the motor had settled when its drive went silent (the lag leaves a few urad).
+    assert stuck_angle == pytest.approx(angle, abs=5e-5)
+    expected = reduced_points(motor, stuck_angle)
+    scenario.wait_for(lambda: scenario.clouds[-1][1].width == expected.shape[0]
+                      and scenario.clouds[-1][0] >= scenario.fault()[0], 2.0, 'reduced cloud')
+    np.testing.assert_allclose(points_from_point_cloud(scenario.clouds[-1][1]), expected,
+                               atol=1e-6)
+    return values
+
+
+# ---------------------------------------------------------------------- blockages
+@pytest.mark.parametrize('motor, angle, reported', [
+    (1, 1.6, False), (2, 2.45, True), (3, 1.25, False), (1, 2.6, True)])
+def test_blockage_during_a_slew_is_detected(scenario, motor, angle, reported):
+    scenario.enable()
+    start, goal = [2.0, 2.0, 2.0], [2.0, 2.0, 2.0]
+    goal[motor - 1] = 2.9 if angle > 2.0 else 1.0
+    other = motor % 3  # another motor slews too
+    goal[other] = 1.2
+    scenario.wait_until_at(start)
+    scenario.sim.drive(motor).inject_blockage(angle, reported=reported)
+    scenario.command(goal)
+    scenario.wait_for(lambda: abs(scenario.true_angle(motor) - angle) < 1e-9, 3.0, 'the jam')
+    jammed = time.monotonic()
+    values = check_fault_and_workspace(scenario, motor, angle)
+    cause = values['cause']
+    if reported:
+        assert 'EMCY 0x7121' in cause
+    else:
+        assert 'torque saturated' in cause or 'following error' in cause
+        assert time.monotonic() - jammed < 1.0
+    assert float(values['detection_latency']) < 0.5
+    # The healthy motor goes on to its goal.
+    scenario.wait_for(lambda: abs(scenario.true_angle(other + 1) - 1.2) < 2e-3, 3.0,
+                      'the healthy motor at its goal')
+    assert scenario.stuck() == str(motor)
+
+
+@pytest.mark.parametrize('motor, angle, reported', [(2, 1.3, False), (3, 2.8, True)])
+def test_blockage_at_rest_is_detected(scenario, motor, angle, reported):
+    scenario.enable()
+    target = [2.0, 2.0, 2.0]
+    target[motor - 1] = angle
+    scenario.command(target)
+    scenario.wait_until_at(target)
+    time.sleep(0.2)
+    assert scenario.stuck() == ''
+    scenario.sim.drive(motor).inject_blockage(None, reported=reported)
+    values = check_fault_and_workspace(scenario, motor, scenario.true_angle(motor))
+    assert ('EMCY 0x7121' in values['cause']) == reported
+
+
+def test_heartbeat_loss_is_a_stuck_motor_at_the_last_measured_angle(scenario):
+    scenario.enable()
+    scenario.command([2.0, 1.8, 2.0])
+    scenario.wait_until_at([2.0, 1.8, 2.0])
+    time.sleep(0.1)
+    last = scenario.true_angle(2)
+    scenario.sim.drive(2).inject_heartbeat_loss()
+    values = check_fault_and_workspace(scenario, 2, last)
+    assert values['cause'].startswith('heartbeat lost')
+    assert 0.35 <= float(values['detection_latency']) < 1.0
+
+
+def test_clear_fault_only_after_the_drive_recovered(scenario):
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    from canfield_ros.workspace_msgs import points_from_point_cloud
+
+    scenario.enable()
+    scenario.wait_until_at([2.0, 2.0, 2.0])
+    scenario.sim.drive(1).inject_blockage(None, reported=True)
+    check_fault_and_workspace(scenario, 1, 2.0)
+    response = scenario.call('clear_fault')
+    assert not response.success and 'motor 1' in response.message
+    scenario.sim.drive(1).clear_blockage()
+    response = scenario.call('clear_fault')  # the drive is still in FAULT
+    assert not response.success and ('FAULT' in response.message or 'EMCY' in response.message)
+    assert scenario.call('recover').success
+    # The next diagnostics show the drive enabled again.
+    deadline = time.monotonic() + 2.0
+    while not (response := scenario.call('clear_fault')).success:
+        assert time.monotonic() < deadline, response.message
+        time.sleep(0.05)
+    scenario.wait_for(lambda: scenario.level() == DiagnosticStatus.OK[0], 2.0, 'fault OK')
+    nominal = scenario.monitor._nominal_points
+    scenario.wait_for(lambda: scenario.clouds[-1][1].width == nominal.shape[0], 2.0,
+                      'the nominal workspace')
+    np.testing.assert_allclose(points_from_point_cloud(scenario.clouds[-1][1]), nominal,
+                               atol=1e-6)
+    # The recovered motor moves again and raises no alarm.
+    scenario.command([1.5, 2.3, 2.0])
+    scenario.wait_until_at([1.5, 2.3, 2.0])
+    time.sleep(0.1)
+    assert scenario.stuck() == ''
+
+
+def test_two_stuck_motors_leave_no_workspace(scenario):
+    scenario.enable()
+    scenario.wait_until_at([2.0, 2.0, 2.0])
+    scenario.sim.drive(3).inject_blockage(None, reported=False)
+    check_fault_and_workspace(scenario, 3, 2.0)
+    scenario.sim.drive(1).inject_blockage(None, reported=True)
+    scenario.wait_for(lambda: scenario.stuck() == '3,1', 3.0, 'two motors stuck')
+    values = scenario.values()
+    assert values['motor'] == '3' and 'fixed' in values['cause']
+    scenario.wait_for(lambda: scenario.clouds[-1][1].width == 0, 2.0, 'an empty cloud')
+
+
+def test_no_false_alarm_over_random_full_speed_slews_halt_and_enable(scenario):
+    rng = np.random.default_rng(2)
+    scenario.enable()
+    for k in range(12):
+        scenario.command(rng.uniform(0.4, 3.0, 3))
+        time.sleep(rng.uniform(0.2, 0.9))  # often retargeted mid-slew: reversals
+    scenario.command([0.5, 3.0, 1.0])
+    time.sleep(0.7)
+    assert scenario.call('halt').success  # a commanded stop at full speed
+    time.sleep(0.5)
+    scenario.enable()  # clears the halt, restarts from the measured position
+    scenario.command([2.0, 2.0, 2.0])
+    scenario.wait_until_at([2.0, 2.0, 2.0])
+    time.sleep(0.2)
+    assert len(scenario.faults) == 1 and scenario.stuck() == ''

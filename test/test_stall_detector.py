@@ -1,0 +1,474 @@
+"""Stall detector (pure): synthetic per-SYNC streams from the real setpoint stream and a
+motor model with the simulated drives' lag, acceleration limit and torque law."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from canfield_ros.drive_model import MotorModelParameters
+from canfield_ros.setpoint_stream import MotionLimits, SetpointStream
+from canfield_ros.stall_detector import (DriveReport, FeedbackSample, StallCause,
+                                         StallDetector, StallThresholds,
+                                         drive_report_from_values)
+
+PERIOD = 0.01            # 100 Hz SYNC
+RATED_TORQUE = 2.0       # N m per 1000 per mille (config/drives.yaml)
+LOWER, UPPER = 0.35, 3.05
+DETECTION_TARGET = 0.05  # s after onset (issue 5)
+
+
+class MotorModel:
+    """One axis as drive_model.SimulatedDrive moves it (same laws, 1 ms sub-steps)."""
+
+    def __init__(self, theta: float, params: MotorModelParameters = MotorModelParameters()):
+        self.params = params
+        self.theta = theta
+        self.velocity = 0.0
+        self.acceleration = 0.0
+        self.blocked = False
+        self.blockage_angle: float | None = None
+        self.halted = False
+        self.enabled = True
+
+    def step(self, target: float | None, dt: float) -> None:
+        p = self.params
+        if not self.enabled or self.halted:
+            target = None
+        steps = 10
+        h = dt / steps
+        v0 = self.velocity
+        for _ in range(steps):
+            if self.blocked:
+                self.velocity = 0.0
+                continue
+            if target is None:
+                desired = 0.0
+            else:
+                error = target - self.theta
+                desired = error / max(p.lag_time_constant, h)
+                stop = math.sqrt(2.0 * p.max_acceleration * abs(error))
+                desired = math.copysign(min(abs(desired), stop, p.max_velocity), desired)
+            dv = min(max(desired - self.velocity, -p.max_acceleration * h),
+                     p.max_acceleration * h)
+            self.velocity += dv
+            previous = self.theta
+            self.theta += self.velocity * h
+            a = self.blockage_angle
+            if a is not None and (previous - a) * (self.theta - a) <= 0:
+                self.theta, self.velocity, self.blocked = a, 0.0, True
+        self.acceleration = 0.0 if self.blocked else (self.velocity - v0) / dt
+
+    def effort(self, target: float | None) -> float:
+        p = self.params
+        if not self.enabled:
+            return 0.0
+        active = None if self.halted else target
+        error = 0.0 if active is None else active - self.theta
+        if self.blocked:
+            return math.copysign(p.max_torque_permille, error or 1.0) * RATED_TORQUE / 1000
+        torque = 1000.0 * self.acceleration / p.max_acceleration + p.torque_per_rad * error
+        return max(-p.max_torque_permille, min(p.max_torque_permille, torque)) \
+            * RATED_TORQUE / 1000
+
+
+class Rig:
+    """Setpoint stream + three motor models, sampled like the bridge publishes them.
+
+    A cycle's sample pairs the position measured at the previous SYNC (the TPDO the
+    bridge has when it computes the cycle) with the setpoint it streams for the next.
+    """
+
+    def __init__(self, start=(2.0, 2.0, 2.0), max_velocity=2.0, max_acceleration=10.0,
+                 report_effort=True):
+        self.stream = SetpointStream(MotionLimits([LOWER] * 3, [UPPER] * 3,
+                                                  [max_velocity] * 3,
+                                                  [max_acceleration] * 3), PERIOD)
+        self.stream.reset(np.array(start, dtype=float))
+        self.motors = [MotorModel(a) for a in start]
+        self.target = np.array(start, dtype=float)  # what the drives work on now
+        self.previous = [(m.theta, m.velocity, 0.0) for m in self.motors]
+        self.t = 0.0
+        self.report_effort = report_effort
+        self.detector = StallDetector()
+        self.stalls = []
+
+    def cycle(self) -> FeedbackSample:
+        setpoint, _ = self.stream.step(self.t + PERIOD)
+        measured = self.previous
+        sample = FeedbackSample.from_arrays(
+            self.t, [m[0] for m in measured], [m[1] for m in measured], setpoint,
+            [m[2] for m in measured] if self.report_effort else None)
+        self.previous = [(m.theta, m.velocity, m.effort(self.target[i]))
+                         for i, m in enumerate(self.motors)]
+        for i, motor in enumerate(self.motors):
+            motor.step(self.target[i], PERIOD)
+        self.target = setpoint.copy()
+        self.t += PERIOD
+        return sample
+
+    def run(self, seconds: float, feed: bool = True) -> None:
+        for _ in range(int(round(seconds / PERIOD))):
+            sample = self.cycle()
+            if feed:
+                self.stalls += self.detector.update_feedback(sample)
+
+    def run_until_reached(self, timeout: float = 5.0) -> None:
+        goal = self.stream.goal_position
+        end = self.t + timeout
+        while self.t < end:
+            self.run(PERIOD)
+            if np.allclose([m.theta for m in self.motors], goal, atol=1e-3) and \
+                    all(abs(m.velocity) < 1e-3 for m in self.motors):
+                return
+
+
+angles = st.floats(LOWER + 0.1, UPPER - 0.1)
+motors = st.sampled_from([1, 2, 3])
+
+
+# ---------------------------------------------------------------------- thresholds
+def test_thresholds_validate_and_name_the_bad_value():
+    with pytest.raises(ValueError, match='following_error_window'):
+        StallThresholds(following_error_window=-0.1)
+    with pytest.raises(ValueError, match='stall_velocity'):
+        StallThresholds(stall_velocity=math.nan)
+    with pytest.raises(ValueError, match='torque_timeout'):
+        StallThresholds(torque_timeout='0.1')
+    with pytest.raises(ValueError, match='following_error_min_effort'):
+        StallThresholds(following_error_min_effort=5.0, stall_effort=4.0)
+    with pytest.raises(ValueError, match='unknown'):
+        StallThresholds().updated(window=0.1)
+    assert StallThresholds().updated(stall_velocity=0.1).stall_velocity == 0.1
+
+
+def test_feedback_sample_needs_three_values():
+    with pytest.raises(ValueError, match='setpoint'):
+        FeedbackSample.from_arrays(0.0, [1, 2, 3], [0, 0, 0], [1, 2])
+    with pytest.raises(ValueError, match='time'):
+        FeedbackSample.from_arrays(math.inf, [1, 2, 3], [0, 0, 0], [1, 2, 3])
+    with pytest.raises(ValueError, match='motor'):
+        StallDetector().update_drive_report(4, DriveReport(), 0.0)
+
+
+# ---------------------------------------------------------------------- drive reports
+BRIDGE_VALUES = {
+    'joint': 'theta2', 'NMT state': 'OPERATIONAL', 'CiA 402 state': 'OPERATION_ENABLED',
+    'statusword': '0x1237', 'controlword': '0x000F', 'enable requested': 'true',
+    'last EMCY': 'none', 'following error (rad)': '0.000100', 'heartbeat age (s)': '0.042',
+    'position (rad)': '1.234500', 'velocity (rad/s)': '0.000000',
+}
+
+
+def test_drive_report_parses_the_bridge_values():
+    report = drive_report_from_values(BRIDGE_VALUES)
+    assert report == DriveReport('OPERATION_ENABLED', 0x1237, 0x000F, None, False, 0.042,
+                                 1.2345)
+    assert not report.faulted and not report.halted and not report.following_error_bit
+    assert report.fault(0.35) is None
+    blocked = drive_report_from_values({**BRIDGE_VALUES, 'CiA 402 state': 'FAULT',
+                                        'last EMCY': '0x7121 motor blocked'})
+    assert blocked.emcy_code == 0x7121 and blocked.emcy_active and blocked.blocking_emcy
+    assert blocked.fault(0.35) == (StallCause.EMCY, 'EMCY 0x7121 motor blocked')
+    cleared = drive_report_from_values({**BRIDGE_VALUES,
+                                        'last EMCY': '0x7121 motor blocked (cleared)'})
+    assert cleared.emcy_code == 0x7121 and not cleared.emcy_active
+    assert cleared.fault(0.35) is None
+    never = drive_report_from_values({**BRIDGE_VALUES, 'heartbeat age (s)': 'never',
+                                      'statusword': '-', 'controlword': 'garbage'})
+    assert never.heartbeat_age == math.inf and never.statusword is None
+    assert never.controlword is None and never.fault(0.35) is None
+    assert drive_report_from_values({}) == DriveReport()
+
+
+@pytest.mark.parametrize('values, cause', [
+    ({'last EMCY': '0x8611 following error'}, StallCause.EMCY),
+    ({'CiA 402 state': 'FAULT', 'last EMCY': '0x8130 heartbeat'}, StallCause.DRIVE_FAULT),
+    ({'CiA 402 state': 'FAULT_REACTION_ACTIVE'}, StallCause.DRIVE_FAULT),
+    ({'statusword': '0x2237'}, StallCause.STATUSWORD),
+    ({'heartbeat age (s)': '0.500'}, StallCause.HEARTBEAT),
+])
+def test_each_drive_report_cause(values, cause):
+    report = drive_report_from_values({**BRIDGE_VALUES, **values})
+    assert report.fault(0.35)[0] is cause
+    detector = StallDetector()
+    detector.update_feedback(FeedbackSample.from_arrays(9.99, [1.0, 1.5, 2.0], [0, 0, 0],
+                                                        [1.0, 1.5, 2.0], [0, 0, 0]))
+    (stall,) = detector.update_drive_report(2, report, 10.0)
+    assert stall.motor == 2 and stall.cause is cause and stall.angle == 1.5
+    assert stall.detected == 10.0
+    if cause is StallCause.HEARTBEAT:
+        assert stall.onset == pytest.approx(10.0 - 0.5)  # the last heartbeat heard
+    else:  # at rest since start-up: nothing earlier to point at
+        assert stall.onset == 10.0
+    assert detector.update_drive_report(2, report, 10.1) == []  # latched once
+
+
+def test_report_overtaking_the_feedback_latches_at_standstill():
+    detector = StallDetector()
+    moving = dict(position=[1.00, 2.0, 2.0], velocity=[2.0, 0, 0], setpoint=[1.04, 2.0, 2.0])
+    assert detector.update_feedback(FeedbackSample.from_arrays(0.0, **moving)) == []
+    report = DriveReport('FAULT', emcy_code=0x7121, emcy_active=True, heartbeat_age=0.05)
+    assert detector.update_drive_report(1, report, 0.005) == []
+    assert detector.update_drive_report(1, report, 0.008) == []  # repeated: still waiting
+    stopped = dict(position=[1.02, 2.0, 2.0], velocity=[0, 0, 0], setpoint=[1.02, 2.0, 2.0])
+    (stall,) = detector.update_feedback(FeedbackSample.from_arrays(0.01, **stopped))
+    assert stall.angle == 1.02 and stall.cause is StallCause.EMCY
+    assert stall.onset == 0.005 and stall.detected == 0.01
+    # A drive still moving long after it reported (braking, or a bad report): latched anyway.
+    detector = StallDetector()
+    detector.update_feedback(FeedbackSample.from_arrays(0.0, **moving))
+    assert detector.update_drive_report(1, report, 0.005) == []
+    stalls = []
+    for k in range(1, 60):
+        stalls += detector.update_feedback(FeedbackSample.from_arrays(k * PERIOD, **moving))
+    assert [s.detected for s in stalls] == [pytest.approx(0.51)]
+
+
+def test_heartbeat_never_heard_and_fresh_are_not_faults():
+    detector = StallDetector()
+    assert detector.update_drive_report(1, DriveReport(heartbeat_age=math.inf), 1.0) == []
+    assert detector.update_drive_report(1, DriveReport(heartbeat_age=0.3), 1.1) == []
+    assert detector.update_drive_report(1, DriveReport(heartbeat_age=0.36), 1.2)[0].cause \
+        is StallCause.HEARTBEAT
+
+
+def test_report_onset_is_the_standstill_that_began_just_before():
+    rig = Rig()
+    rig.stream.set_target([3.0, 2.0, 2.0])
+    rig.run(0.3)
+    rig.motors[0].blocked = True  # jammed; the drive faults: no torque, setpoint slaved
+    rig.motors[0].enabled = False
+    jam = rig.t
+    rig.run(0.08)
+    (stall,) = rig.detector.update_drive_report(
+        1, DriveReport('FAULT', emcy_code=0x7121, emcy_active=True, heartbeat_age=0.05), rig.t)
+    assert stall.cause is StallCause.EMCY
+    assert jam <= stall.onset <= jam + 2 * PERIOD + 1e-9
+    assert stall.angle == pytest.approx(rig.motors[0].theta)
+
+
+# ---------------------------------------------------------------------- blockages
+@settings(max_examples=60)
+@given(motor=motors, start=angles, target=angles, fraction=st.floats(0.15, 0.85))
+def test_silent_blockage_during_a_slew_is_detected_within_target(motor, start, target,
+                                                                 fraction):
+    if abs(target - start) < 0.3:
+        target = start + 0.5 if start < 1.7 else start - 0.5
+    begin = [2.0, 2.0, 2.0]
+    begin[motor - 1] = start
+    rig = Rig(start=begin)
+    goal = list(begin)
+    goal[motor - 1] = target
+    rig.stream.set_target(goal)
+    # Block it somewhere along the way (a silent blockage: torque saturates).
+    rig.motors[motor - 1].blockage_angle = start + fraction * (target - start)
+    while not rig.motors[motor - 1].blocked and rig.t < 5.0:
+        rig.run(PERIOD)
+    jam = rig.t - PERIOD  # blocked during the last cycle
+    rig.run(0.2)
+    assert [s.motor for s in rig.stalls] == [motor]
+    stall = rig.stalls[0]
+    assert stall.cause in (StallCause.TORQUE, StallCause.FOLLOWING_ERROR)
+    assert stall.detected - jam <= DETECTION_TARGET + 1e-9
+    assert stall.angle == pytest.approx(rig.motors[motor - 1].theta, abs=1e-9)
+    assert stall.onset <= stall.detected
+
+
+@settings(max_examples=40)
+@given(motor=motors, start=angles, direction=st.sampled_from([-1.0, 1.0]))
+def test_blockage_without_torque_feedback_is_detected_by_following_error(motor, start,
+                                                                         direction):
+    begin = [2.0, 2.0, 2.0]
+    begin[motor - 1] = start
+    rig = Rig(start=begin, report_effort=False)
+    rig.run(0.1)
+    rig.motors[motor - 1].blocked = True
+    jam = rig.t
+    goal = list(begin)
+    moved = start + direction
+    goal[motor - 1] = moved if LOWER < moved < UPPER else start - direction
+    rig.stream.set_target(goal)
+    rig.run(0.6)
+    assert [s.motor for s in rig.stalls] == [motor]
+    stall = rig.stalls[0]
+    assert stall.cause is StallCause.FOLLOWING_ERROR
+    assert 'following error' in stall.description and 'zero velocity' in stall.description
+    # The setpoint needs time to move more than the window away from a blockage that
+    # starts before the motion; after that, the time-out.
+    window = StallThresholds().following_error_window
+    assert stall.onset - jam <= math.sqrt(2 * window / 10.0) + 3 * PERIOD
+    assert stall.detected - stall.onset == pytest.approx(
+        StallThresholds().following_error_timeout, abs=1e-6)
+
+
+@settings(max_examples=30)
+@given(motor=motors, angle=angles)
+def test_silent_blockage_at_rest_is_detected_by_saturated_torque(motor, angle):
+    begin = [2.0, 2.0, 2.0]
+    begin[motor - 1] = angle
+    rig = Rig(start=begin)
+    rig.run(0.3)
+    assert rig.stalls == []
+    rig.motors[motor - 1].blocked = True
+    onset = rig.t
+    rig.run(0.1)
+    (stall,) = rig.stalls
+    assert stall.motor == motor and stall.cause is StallCause.TORQUE
+    assert stall.angle == pytest.approx(angle)
+    assert stall.detected - onset <= DETECTION_TARGET
+    assert 'torque saturated' in stall.description
+
+
+def test_two_blocked_motors_are_both_latched_and_clear_rearms():
+    rig = Rig()
+    rig.motors[0].blocked = rig.motors[2].blocked = True
+    rig.run(0.2)
+    assert sorted(s.motor for s in rig.stalls) == [1, 3]
+    assert [s.motor for s in rig.detector.stalls] == [1, 3]
+    assert rig.detector.evidence(1).startswith('torque saturated')
+    assert rig.detector.evidence(2) is None
+    rig.detector.clear([1])
+    assert [s.motor for s in rig.detector.stalls] == [3]
+    rig.stalls.clear()
+    rig.run(0.1)  # still blocked: latched again
+    assert [s.motor for s in rig.stalls] == [1]
+    rig.motors[0].blocked = False
+    rig.detector.clear()
+    rig.stalls.clear()
+    rig.run(0.1)
+    assert [s.motor for s in rig.stalls] == [3]
+
+
+# ---------------------------------------------------------------------- no false alarms
+@settings(max_examples=200)
+@given(start=st.lists(angles, min_size=3, max_size=3),
+       target=st.lists(angles, min_size=3, max_size=3),
+       retarget=st.one_of(st.none(), st.tuples(st.floats(0.05, 1.0),
+                                               st.lists(angles, min_size=3, max_size=3))))
+def test_random_full_speed_slews_raise_no_alarm(start, target, retarget):
+    rig = Rig(start=start)
+    rig.stream.set_target(target)
+    if retarget is not None:  # a new goal mid-slew: reversals at full speed
+        rig.run(retarget[0])
+        rig.stream.set_target(retarget[1])
+    rig.run_until_reached()
+    rig.run(0.2)
+    assert rig.stalls == []
+
+
+def test_200_back_to_back_full_speed_slews_raise_no_alarm():
+    rng = np.random.default_rng(5)
+    rig = Rig(start=rng.uniform(LOWER, UPPER, 3))
+    peak_error = 0.0
+    for _ in range(200):
+        rig.stream.set_target(rng.uniform(LOWER, UPPER, 3))
+        for _ in range(int(rng.uniform(0.05, 1.5) / PERIOD)):
+            sample = rig.cycle()
+            rig.stalls += rig.detector.update_feedback(sample)
+            peak_error = max(peak_error, float(np.max(np.abs(sample.setpoint
+                                                              - sample.position))))
+    assert rig.stalls == []
+    # The slews did lag by more than the window: only the velocity tells them apart.
+    assert peak_error > StallThresholds().following_error_window
+
+
+def test_start_up_enable_and_recovery_raise_no_alarm():
+    rig = Rig()
+    detector = rig.detector
+    nan = [math.nan] * 3
+    # Start-up: nothing reported yet, then drives disabled (setpoint slaved, no torque).
+    for k in range(5):
+        assert detector.update_feedback(FeedbackSample.from_arrays(
+            k * PERIOD, nan, nan, nan)) == []
+    for motor in rig.motors:
+        motor.enabled = False
+    rig.t = 0.05
+    rig.run(0.2)
+    # Enable: the stream restarts from the measured position and moves off.
+    for motor in rig.motors:
+        motor.enabled = True
+    rig.stream.reset([m.theta for m in rig.motors])
+    rig.stream.set_target([3.0, 0.5, 1.0])
+    rig.run(0.5)
+    # Recovery after a silent blockage: the bridge restarts the motor from where it is.
+    rig.motors[1].blocked = True
+    rig.run(0.3)
+    assert [s.motor for s in rig.stalls] == [2]
+    rig.motors[1].blocked = False
+    rig.stream.reset([m.theta for m in rig.motors])
+    rig.run(0.1)
+    assert detector.evidence(2) is None  # what clear_fault checks first
+    detector.clear()
+    rig.stalls.clear()
+    rig.stream.set_target([1.0, 2.5, 2.0])
+    rig.run_until_reached()
+    assert rig.stalls == []
+
+
+def test_samples_after_a_gap_restart_the_evidence():
+    detector = StallDetector()
+    stuck = dict(position=[1.0, 1.0, 1.0], velocity=[0, 0, 0], setpoint=[1.2, 1.0, 1.0],
+                 effort=[1.0, 0.0, 0.0])
+    assert detector.update_feedback(FeedbackSample.from_arrays(0.0, **stuck)) == []
+    assert detector.update_feedback(FeedbackSample.from_arrays(0.02, **stuck)) == []
+    # 0.1 s without feedback: the evidence starts again from here.
+    assert detector.update_feedback(FeedbackSample.from_arrays(0.12, **stuck)) == []
+    assert detector.update_feedback(FeedbackSample.from_arrays(0.13, **stuck)) == []
+    assert detector.update_feedback(FeedbackSample.from_arrays(0.14, **stuck)) == []
+    (stall,) = detector.update_feedback(FeedbackSample.from_arrays(0.15, **stuck))
+    assert stall.onset == pytest.approx(0.12) and stall.cause is StallCause.FOLLOWING_ERROR
+
+
+@pytest.mark.parametrize('report_halt', [False, True])
+def test_halt_during_a_full_speed_slew_raises_no_alarm(report_halt):
+    rig = Rig(start=[0.5, 3.0, 1.0])
+    rig.stream.set_target([3.0, 0.5, 2.5])
+    rig.run(0.5)
+    assert all(abs(m.velocity) > 1.5 for m in rig.motors[:2])
+    # Halt: the drives brake at their own (larger) deceleration, the setpoint at the
+    # stream's, so the setpoint ends up past the motor -- at rest, without torque.
+    rig.stream.halt()
+    for motor in rig.motors:
+        motor.halted = True
+    halted_report = DriveReport('OPERATION_ENABLED', controlword=0x010F, heartbeat_age=0.05)
+    for step in range(100):
+        rig.run(PERIOD)
+        if report_halt and step == 10:  # the bridge reports the halt bit 0.1 s later
+            for motor in (1, 2, 3):
+                rig.detector.update_drive_report(motor, halted_report, rig.t)
+    errors = [abs(rig.stream.position[i] - rig.motors[i].theta) for i in range(3)]
+    assert max(errors) > StallThresholds().following_error_window
+    assert rig.stalls == []
+
+
+def test_without_the_torque_rule_a_halt_would_be_a_false_alarm():
+    """The check above is meaningful: the following error alone cannot tell a halt."""
+    rig = Rig(start=[0.5, 3.0, 1.0])
+    rig.detector.thresholds = rig.detector.thresholds.updated(following_error_min_effort=0.0)
+    rig.stream.set_target([3.0, 0.5, 2.5])
+    rig.run(0.5)
+    rig.stream.halt()
+    for motor in rig.motors:
+        motor.halted = True
+    rig.run(1.0)
+    assert rig.stalls and rig.stalls[0].cause is StallCause.FOLLOWING_ERROR
+
+
+def test_halt_bit_in_the_report_suppresses_following_error_without_torque_feedback():
+    detector = StallDetector()
+    detector.update_drive_report(1, DriveReport('OPERATION_ENABLED', controlword=0x010F,
+                                                heartbeat_age=0.01), 0.0)
+    for k in range(20):
+        assert detector.update_feedback(FeedbackSample.from_arrays(
+            k * PERIOD, [1.0, 1.0, 1.0], [0, 0, 0], [1.2, 1.0, 1.0])) == []
+    detector.update_drive_report(1, DriveReport('OPERATION_ENABLED', controlword=0x000F,
+                                                heartbeat_age=0.01), 0.2)
+    stalls = []
+    for k in range(20, 30):
+        stalls += detector.update_feedback(FeedbackSample.from_arrays(
+            k * PERIOD, [1.0, 1.0, 1.0], [0, 0, 0], [1.2, 1.0, 1.0]))
+    assert [s.motor for s in stalls] == [1]
