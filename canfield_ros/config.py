@@ -53,8 +53,8 @@ def load_parameters(path: str | Path, node: str | None = None) -> dict[str, Any]
     path : str or Path
         A ROS 2 parameter YAML file.
     node : str, optional
-        Fully qualified node name (e.g. ``/canfield/controller``); sections for ``/**``
-        always apply, a node's own section overrides them.
+        Fully qualified node name (e.g. ``/canfield/controller``); ``/**`` sections always
+        apply, ``/**/controller`` and then ``/canfield/controller`` override them.
 
     Returns
     -------
@@ -74,9 +74,13 @@ def load_parameters(path: str | Path, node: str | None = None) -> dict[str, Any]
     if not isinstance(document, Mapping):
         raise ValueError(f"{path} is not a ROS parameter file (no top-level mapping)")
     merged: dict[str, Any] = {}
-    sections = [key for key in document if key == "/**"] + [
-        key for key in document if node is not None and key in (node, node.lstrip("/"))
-    ]
+    # The same precedence as ROS: wildcards first, then `/**/name`, then the full name.
+    sections = [key for key in document if key == "/**"]
+    if node is not None:
+        full = "/" + node.lstrip("/")
+        sections += [key for key in document
+                     if key.startswith("/**/") and full.endswith("/" + key[4:])]
+        sections += [key for key in document if key in (full, full.lstrip("/"))]
     for key in sections:
         section = document[key]
         if not isinstance(section, Mapping) or not isinstance(

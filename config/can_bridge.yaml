@@ -2,11 +2,8 @@
 # Shared drive and unit parameters (node_ids, counts_per_rev, gear_ratio, direction,
 # zero_offset, rated_torque, master_node_id, master_heartbeat_period_ms) are in
 # drives.yaml; motor_limits also in geometry.yaml (same values). Angles in radians (θ_i).
-/canfield/can_bridge:
+/**/can_bridge:
   ros__parameters:
-    can_interface: virtual          # socketcan | virtual | udp_multicast (read-only)
-    can_channel: canfield           # vcan0 for socketcan; any name or a multicast group
-    can_bitrate: 1000000            # [bit/s]; SocketCAN bit rates are set with `ip link`
     sync_period: 0.01               # SYNC and setpoint period [s], 0.0005..0.1 (read-only)
     heartbeat_timeout: 0.35         # drive heartbeat older than this: diagnostics STALE [s]
     heartbeat_fault_timeout: 1.0    # ... older than this: diagnostics ERROR [s]

@@ -2,7 +2,7 @@
 # Geometry, motor limits and plunge limits are shared with every node in geometry.yaml
 # (the controller declares the same names with the same defaults). Units: radians, metres,
 # seconds; frames and angles as in docs/kinematics-conventions.md.
-/canfield/controller:
+/**/controller:
   ros__parameters:
     max_tilt: 1.2                   # largest tilt accepted [rad]
     min_reach_margin: 0.05          # smallest per-arm reach margin along a motion [rad] (0 = full reach)

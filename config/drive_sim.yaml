@@ -1,10 +1,7 @@
 # Drive simulator node (drive_sim): three CiA 402 drives on one CAN bus.
 # Shared drive and unit parameters are in drives.yaml. Angles in radians (θ_i).
-/canfield/drive_sim:
+/**/drive_sim:
   ros__parameters:
-    can_interface: virtual        # socketcan | virtual | udp_multicast
-    can_channel: canfield         # vcan0 for socketcan; any name or a multicast group
-    can_bitrate: 1000000          # [bit/s]; SocketCAN bit rates are set with `ip link`
     initial_angles: [2.0, 2.0, 2.0]   # true θ of each motor at start [rad]
     model:
       max_velocity: 3.0           # [rad/s]

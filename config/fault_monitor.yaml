@@ -1,7 +1,7 @@
 # Fault monitor node (fault_monitor): stall detection and the reduced workspace.
 # Geometry and limits (geometry.*, motor_limits.*, plunge_limits.*) come from
 # geometry.yaml (same parameter names). Angles in radians (θ_i), efforts in N·m.
-/canfield/fault_monitor:
+/**/fault_monitor:
   ros__parameters:
     following_error_window: 0.05      # |setpoint − measured| counted as evidence [rad]
     following_error_timeout: 0.03     # ... for this long at standstill: stuck [s]

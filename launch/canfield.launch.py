@@ -33,7 +33,9 @@ def generate_launch_description() -> LaunchDescription:
     def config(name: str) -> PathJoinSubstitution:
         return PathJoinSubstitution([config_dir, name])
 
-    shared = [config("geometry.yaml"), config("drives.yaml")]
+    # Shared wildcard files first; the node's own file next; launch arguments (a wildcard
+    # dict) last, so that they override can_bus.yaml.
+    shared = [config("geometry.yaml"), config("drives.yaml"), config("can_bus.yaml")]
 
     arguments = [
         DeclareLaunchArgument("sim", default_value="true",
@@ -51,8 +53,8 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("config_dir",
                               default_value=PathJoinSubstitution(
                                   [FindPackageShare("canfield_ros"), "config"]),
-                              description="folder with geometry.yaml, drives.yaml and one "
-                                          "YAML per node"),
+                              description="folder with geometry.yaml, drives.yaml, "
+                                          "can_bus.yaml and one YAML per node"),
         DeclareLaunchArgument("fault_monitor", default_value="true",
                               description="start the fault monitor"),
     ]

@@ -41,6 +41,7 @@ def test_parameter_defaults_equal_the_config_files():
     bridge = load_parameters(CONFIG / 'can_bridge.yaml', '/canfield/can_bridge')
     drives = load_parameters(CONFIG / 'drives.yaml', '/canfield/can_bridge')
     geometry = load_parameters(CONFIG / 'geometry.yaml', '/canfield/can_bridge')
+    geometry.update(load_parameters(CONFIG / 'can_bus.yaml', '/canfield/can_bridge'))
     for name, value in bridge.items():
         assert DEFAULT_PARAMETERS[name] == value, name
     for name in ('node_ids', 'joint_names', 'counts_per_rev', 'gear_ratio', 'direction',

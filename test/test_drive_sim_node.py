@@ -268,6 +268,7 @@ def test_udp_multicast_bus_drops_only_its_own_frames():
 # ------------------------------------------------------------------------------ ROS node
 def yaml_defaults() -> dict:
     parameters = load_parameters(REPO / 'config' / 'drives.yaml', '/canfield/drive_sim')
+    parameters.update(load_parameters(REPO / 'config' / 'can_bus.yaml', '/canfield/drive_sim'))
     parameters.update(load_parameters(REPO / 'config' / 'drive_sim.yaml', '/canfield/drive_sim'))
     return parameters
 
