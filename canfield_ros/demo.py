@@ -37,8 +37,8 @@ def _parser() -> argparse.ArgumentParser:
                       help="start the system and run until interrupted (for the ros2 CLI)")
     parser.add_argument("--out", default="out/demo", help="folder for figures (default out/demo)")
     parser.add_argument("--report", help="write the figures of the run as JSON to this file")
-    parser.add_argument("--motor", type=int, default=2, choices=(1, 2, 3),
-                        help="the motor that gets blocked (default 2)")
+    parser.add_argument("--motor", type=int, choices=(1, 2, 3),
+                        help="the motor that gets blocked (default 2; --paper: 1)")
     parser.add_argument("--angle", type=float,
                         help="base angle where it jams, degrees (default: mid-slew)")
     parser.add_argument("--reported", action="store_true",
@@ -52,7 +52,8 @@ def _parser() -> argparse.ArgumentParser:
 
 def _paper(args: argparse.Namespace) -> int:
     geometry, limits = load_geometry_and_limits(args.config)
-    result = run_workspace_study(geometry, limits, Path(args.out), args.motor, args.angles)
+    motor = args.motor if args.motor is not None else 1
+    result = run_workspace_study(geometry, limits, Path(args.out), motor, args.angles)
     sys.stdout.write(format_study(result, geometry, limits) + "\n")
     if args.report:
         report = {
@@ -71,7 +72,12 @@ def _system(args: argparse.Namespace) -> int:
     from rclpy.executors import ExternalShutdownException
 
     from canfield_ros.bringup import CanfieldSystem
-    from canfield_ros.scenario import ScenarioClient, ScenarioOptions, run_failure_scenario
+    from canfield_ros.scenario import (
+        ScenarioClient,
+        ScenarioOptions,
+        SimulatorInjector,
+        run_failure_scenario,
+    )
 
     rclpy.init()
     system = CanfieldSystem()
@@ -88,7 +94,7 @@ def _system(args: argparse.Namespace) -> int:
         system.add_node(client)
         system.start()
         options = ScenarioOptions(
-            stuck_motor=args.motor,
+            stuck_motor=args.motor if args.motor is not None else 2,
             stuck_angle=None if args.angle is None else math.radians(args.angle),
             reported=args.reported,
             seed=args.seed,
@@ -99,7 +105,8 @@ def _system(args: argparse.Namespace) -> int:
             sys.stdout.flush()
 
         sys.stdout.write("canfield-demo: the failure scenario\n")
-        report = run_failure_scenario(client, system.drive_sim.simulator, options, say)
+        report = run_failure_scenario(client, SimulatorInjector(system.drive_sim.simulator),
+                                      options, say)
         figures = _figures(args, client, report)
         _summary(report, figures)
         if args.report:

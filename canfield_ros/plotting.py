@@ -173,13 +173,17 @@ def plot_pointing_timeline(
             commanded_t.append(stamp)
             commanded.append(target)
     start = log[0, 0] if log.size else min(timeline.values(), default=0.0)
+    planned = np.asarray(commanded, dtype=float).reshape(-1, 3)
+    # Azimuths in (-pi, pi] on both curves, so one direction is drawn at one height.
+    planned[:, 1] = np.angle(np.exp(1j * planned[:, 1]))
     for index, axis in enumerate(axes):
         if log.size:
             axis.plot(log[:, 0] - start, log[:, index + 1], color="tab:blue", lw=1.2,
                       label="achieved (measured)")
         if commanded:
-            axis.step(np.asarray(commanded_t) - start, np.asarray(commanded)[:, index], where="post",
-                      color="tab:orange", lw=1.0, ls="--", label="commanded target")
+            axis.step(np.asarray(commanded_t) - start, planned[:, index], where="post",
+                      color="tab:orange", lw=1.0, ls="--",
+                      label="planned target (projected in degraded mode)")
         for key, color in (("onset", "tab:red"), ("detected", "black")):
             if key in timeline:
                 axis.axvline(timeline[key] - start, color=color, lw=0.8,
@@ -187,7 +191,8 @@ def plot_pointing_timeline(
         axis.set_ylabel(labels[index])
     axes[0].legend(loc="upper right", fontsize=7)
     axes[-1].set_xlabel("time [s]")
-    figure.suptitle("Commanded against achieved pointing (motor blocked at the red line)", fontsize=10)
+    figure.suptitle("Commanded against achieved pointing; a motor jams at the red line, "
+                    "degraded mode from the black line", fontsize=10)
     figure.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -13,7 +13,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -27,7 +27,43 @@ from canfield_ros import kinematics as kin
 from canfield_ros.config import load_geometry_and_limits
 from canfield_ros.drive_sim import DriveSimulator
 
-__all__ = ["ScenarioOptions", "ScenarioReport", "ScenarioClient", "run_failure_scenario"]
+__all__ = [
+    "FaultInjector",
+    "SimulatorInjector",
+    "ScenarioOptions",
+    "ScenarioReport",
+    "ScenarioClient",
+    "run_failure_scenario",
+]
+
+
+class FaultInjector(Protocol):
+    """How the scenario blocks a motor: the stand-in for a physical jam."""
+
+    def inject_blockage(self, motor: int, angle: float, reported: bool) -> None:
+        """Arm an obstacle for ``motor`` at base angle ``angle`` (rad)."""
+
+    def clear_blockage(self, motor: int) -> None:
+        """Remove it."""
+
+    def blocked(self, motor: int) -> bool:
+        """Whether the motor is jammed now (the blockage's onset)."""
+
+
+class SimulatorInjector:
+    """:class:`FaultInjector` over an in-process :class:`DriveSimulator`."""
+
+    def __init__(self, simulator: DriveSimulator) -> None:
+        self._simulator = simulator
+
+    def inject_blockage(self, motor: int, angle: float, reported: bool) -> None:
+        self._simulator.drive(motor).inject_blockage(angle=angle, reported=reported)
+
+    def clear_blockage(self, motor: int) -> None:
+        self._simulator.drive(motor).clear_blockage()
+
+    def blocked(self, motor: int) -> bool:
+        return bool(self._simulator.drive(motor).blocked)
 
 _COMMAND_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                           history=HistoryPolicy.KEEP_LAST)
@@ -279,7 +315,7 @@ def _reachable_fraction(status: DiagnosticStatus) -> float:
 
 def run_failure_scenario(
     client: ScenarioClient,
-    simulator: DriveSimulator,
+    injector: FaultInjector,
     options: ScenarioOptions,
     log: Callable[[str], None] = lambda line: None,
 ) -> ScenarioReport:
@@ -289,8 +325,8 @@ def run_failure_scenario(
     ----------
     client : ScenarioClient
         Spinning on the system's executor.
-    simulator : DriveSimulator
-        The drive simulator (for the blockage).
+    injector : FaultInjector
+        Blocks the motor (e.g. :class:`SimulatorInjector`).
     options : ScenarioOptions
     log : callable
         Receives one readable line per step.
@@ -336,9 +372,8 @@ def run_failure_scenario(
     geometry, _ = load_geometry_and_limits()
     q_end = kin.base_angles_from_pointing(geometry, end_pose).base_angles
     jam = options.stuck_angle if options.stuck_angle is not None else 0.5 * (q_start[index] + q_end[index])
-    handle = simulator.drive(motor)
     workspaces_before = len(client.workspaces)
-    handle.inject_blockage(angle=jam, reported=options.reported)
+    injector.inject_blockage(motor, jam, options.reported)
     client.command("pointing", end_pose)
     status = client.wait_status()
     if status.get("result") != "accepted":
@@ -347,7 +382,7 @@ def run_failure_scenario(
     onset = None
     deadline = time.monotonic() + float(status.get("duration", "2")) + 3.0
     while time.monotonic() < deadline:
-        if onset is None and handle.blocked:
+        if onset is None and injector.blocked(motor):
             onset = time.monotonic()
         if onset is not None and any(
             f.level == DiagnosticStatus.ERROR for _, f in client.faults[fault_count:]
@@ -403,7 +438,7 @@ def run_failure_scenario(
              f"motor {motor} moved {stuck_moved:.1e} rad")
 
     # Recover and go home.
-    handle.clear_blockage()
+    injector.clear_blockage(motor)
     client.call("can_bridge/recover", timeout=10.0)
     # The monitor clears the fault only once the drive's feedback is healthy again.
     _call_until_success(client, "clear_fault", timeout=3.0)
