@@ -543,6 +543,7 @@ class CanBridgeNode(Node):
     def _publish_loop(self) -> None:
         """Publish joint_states and joint_setpoints after every SYNC cycle."""
         last = -1
+        last_signature: tuple = ()
         while self._publishing:
             sample = self.master.wait_for_cycle(last, timeout=0.2)
             if sample is None or not self._publishing:
@@ -566,10 +567,27 @@ class CanBridgeNode(Node):
             try:
                 self._joint_states_pub.publish(states)
                 self._setpoints_pub.publish(setpoints)
+                # A drive's state, EMCY or fault bit changed: publish /diagnostics now
+                # rather than at the next period, so the fault monitor sees a reported
+                # fault within a SYNC cycle.
+                signature = self._drive_signature()
+                if signature != last_signature:
+                    last_signature = signature
+                    self._publish_diagnostics()
             except _rclpy.RCLError:
                 if not self.context.ok():
                     return  # shut down (e.g. SIGINT) before destroy_node stopped us
                 raise
+
+    def _drive_signature(self) -> tuple:
+        """What in the drives' reports changes a diagnostic level (cheap to compare)."""
+        return tuple(
+            (d.nmt_state, d.cia402_state, d.emcy_active,
+             d.last_emcy.error_code if d.last_emcy is not None else None,
+             None if d.statusword is None else bool(d.statusword & (1 << 13)),
+             d.dropped_out)
+            for d in self.master.drive_snapshots()
+        )
 
     def _drive_status(self, drive: DriveSnapshot, prefix: str, now: float) -> DiagnosticStatus:
         values = self._values
