@@ -89,37 +89,24 @@ from typing import Any
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
-                       qos_profile_sensor_data)
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from canfield_ros import canopen_protocol as cp
+from canfield_ros.parameters import parameter_descriptor
+from canfield_ros.qos import DIAGNOSTICS_QOS, FEEDBACK_QOS, TRAJECTORY_QOS
 from canfield_ros.bridge_master import (BAD_FRAME_KINDS, BridgeMaster, BusSnapshot, BusState,
                                         DriveConfig, DriveSnapshot)
 from canfield_ros.setpoint_stream import JOINT_NAMES, MotionLimits
 
-__all__ = ['CanBridgeNode', 'main', 'DEFAULT_PARAMETERS', 'COMMAND_QOS', 'FEEDBACK_QOS',
-           'DIAGNOSTICS_QOS', 'diagnostic_level_for_drive']
-
-#: Commands to the bridge: every message counts.
-COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
-#: High-rate feedback (joint_states, joint_setpoints): newest sample wins.
-FEEDBACK_QOS = qos_profile_sensor_data
-#: /diagnostics, as diagnostic_aggregator and rqt_robot_monitor expect it.
-DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                             reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.VOLATILE)
+__all__ = ['CanBridgeNode', 'main', 'DEFAULT_PARAMETERS', 'diagnostic_level_for_drive']
 
 #: Parameter defaults; equal to config/can_bridge.yaml, config/drives.yaml and the
 #: motor limits of config/geometry.yaml (test_can_bridge checks this).
@@ -152,76 +139,63 @@ DEFAULT_PARAMETERS: dict[str, Any] = {
 }
 
 
-def _descriptor(description: str, *, read_only: bool = False,
-                float_range: tuple[float, float] | None = None,
-                integer_range: tuple[int, int] | None = None,
-                constraints: str = '') -> ParameterDescriptor:
-    descriptor = ParameterDescriptor(description=description, read_only=read_only,
-                                     additional_constraints=constraints)
-    if float_range is not None:
-        descriptor.floating_point_range = [FloatingPointRange(
-            from_value=float(float_range[0]), to_value=float(float_range[1]), step=0.0)]
-    if integer_range is not None:
-        descriptor.integer_range = [IntegerRange(
-            from_value=int(integer_range[0]), to_value=int(integer_range[1]), step=1)]
-    return descriptor
 
 
 _DESCRIPTORS: dict[str, ParameterDescriptor] = {
-    'can_interface': _descriptor('CAN interface', read_only=True,
+    'can_interface': parameter_descriptor('CAN interface', read_only=True,
                                  constraints='one of socketcan, virtual, udp_multicast'),
-    'can_channel': _descriptor('CAN channel: vcan0/can0 for socketcan; a name (or multicast '
+    'can_channel': parameter_descriptor('CAN channel: vcan0/can0 for socketcan; a name (or multicast '
                                'group) for virtual and udp_multicast', read_only=True),
-    'can_bitrate': _descriptor('Nominal bit rate [bit/s] (SocketCAN: set with ip link; '
+    'can_bitrate': parameter_descriptor('Nominal bit rate [bit/s] (SocketCAN: set with ip link; '
                                'used for the bus-load figure)', read_only=True,
                                integer_range=(10_000, 1_000_000)),
-    'sync_period': _descriptor('SYNC period = setpoint streaming period [s]', read_only=True,
+    'sync_period': parameter_descriptor('SYNC period = setpoint streaming period [s]', read_only=True,
                                float_range=(0.0005, 0.1)),
-    'heartbeat_timeout': _descriptor('Drive heartbeat age beyond which its diagnostics '
+    'heartbeat_timeout': parameter_descriptor('Drive heartbeat age beyond which its diagnostics '
                                      'are STALE [s]', float_range=(0.01, 60.0)),
-    'heartbeat_fault_timeout': _descriptor('Drive heartbeat age beyond which its '
+    'heartbeat_fault_timeout': parameter_descriptor('Drive heartbeat age beyond which its '
                                            'diagnostics are ERROR [s]; >= heartbeat_timeout',
                                            float_range=(0.01, 600.0)),
-    'motor_limits.lower': _descriptor('Lower limit of each base angle theta_i [rad] '
+    'motor_limits.lower': parameter_descriptor('Lower limit of each base angle theta_i [rad] '
                                       '(also in config/geometry.yaml)',
                                       constraints='3 finite values, each below upper'),
-    'motor_limits.upper': _descriptor('Upper limit of each base angle theta_i [rad] '
+    'motor_limits.upper': parameter_descriptor('Upper limit of each base angle theta_i [rad] '
                                       '(also in config/geometry.yaml)',
                                       constraints='3 finite values, each above lower'),
-    'max_velocity': _descriptor('Setpoint velocity limit per motor [rad/s]',
+    'max_velocity': parameter_descriptor('Setpoint velocity limit per motor [rad/s]',
                                 constraints='3 values in (0, 100]'),
-    'max_acceleration': _descriptor('Setpoint acceleration limit per motor [rad/s^2]',
+    'max_acceleration': parameter_descriptor('Setpoint acceleration limit per motor [rad/s^2]',
                                     constraints='3 values in (0, 10000]'),
-    'following_error_warn': _descriptor('|setpoint - measured| beyond which a drive is WARN '
+    'following_error_warn': parameter_descriptor('|setpoint - measured| beyond which a drive is WARN '
                                         '[rad]', float_range=(1e-4, 10.0)),
-    'following_error_fault': _descriptor('|setpoint - measured| beyond which a drive is ERROR '
+    'following_error_fault': parameter_descriptor('|setpoint - measured| beyond which a drive is ERROR '
                                          '[rad]; >= following_error_warn',
                                          float_range=(1e-4, 10.0)),
-    'auto_enable': _descriptor('Enable the drives at start-up (as the enable service does)',
+    'auto_enable': parameter_descriptor('Enable the drives at start-up (as the enable service does)',
                                read_only=True),
-    'state_change_timeout': _descriptor('Longest wait of the enable/disable/halt/recover '
+    'state_change_timeout': parameter_descriptor('Longest wait of the enable/disable/halt/recover '
                                         'services [s]', float_range=(0.1, 30.0)),
-    'diagnostics_period': _descriptor('Period of /diagnostics [s]', read_only=True,
+    'diagnostics_period': parameter_descriptor('Period of /diagnostics [s]', read_only=True,
                                       float_range=(0.01, 10.0)),
-    'node_ids': _descriptor('CANopen node id of each drive, motor 1 first (config/drives.yaml)',
+    'node_ids': parameter_descriptor('CANopen node id of each drive, motor 1 first (config/drives.yaml)',
                             read_only=True, constraints='3 distinct ids in 1..127'),
-    'joint_names': _descriptor('Joint names, motor 1 first (config/drives.yaml)',
+    'joint_names': parameter_descriptor('Joint names, motor 1 first (config/drives.yaml)',
                                read_only=True, constraints='theta1, theta2, theta3'),
-    'counts_per_rev': _descriptor('Encoder counts per motor revolution, per motor',
+    'counts_per_rev': parameter_descriptor('Encoder counts per motor revolution, per motor',
                                   read_only=True, constraints='3 integers > 0'),
-    'gear_ratio': _descriptor('Motor revolutions per joint revolution, per motor',
+    'gear_ratio': parameter_descriptor('Motor revolutions per joint revolution, per motor',
                               read_only=True, constraints='3 values > 0'),
-    'direction': _descriptor('+1 if counts increase with theta, -1 if they decrease',
+    'direction': parameter_descriptor('+1 if counts increase with theta, -1 if they decrease',
                              read_only=True, constraints='3 values, each +1 or -1'),
-    'zero_offset': _descriptor('Base angle theta at count 0 [rad], per motor', read_only=True,
+    'zero_offset': parameter_descriptor('Base angle theta at count 0 [rad], per motor', read_only=True,
                                constraints='3 finite values'),
-    'rated_torque': _descriptor('Rated torque of each motor (1000 per mille of 0x6077) '
+    'rated_torque': parameter_descriptor('Rated torque of each motor (1000 per mille of 0x6077) '
                                 '[N m]; joint_states effort is in these units',
                                 constraints='3 values > 0'),
-    'master_node_id': _descriptor('Node id of the heartbeat the bridge produces '
+    'master_node_id': parameter_descriptor('Node id of the heartbeat the bridge produces '
                                   '(0x700 + id); not a drive id', read_only=True,
                                   integer_range=(1, 127)),
-    'master_heartbeat_period_ms': _descriptor('Period of the bridge heartbeat [ms]; keep '
+    'master_heartbeat_period_ms': parameter_descriptor('Period of the bridge heartbeat [ms]; keep '
                                               'below the drives\' consumer time',
                                               integer_range=(10, 10_000)),
 }
@@ -381,9 +355,9 @@ class CanBridgeNode(Node):
                                                       DIAGNOSTICS_QOS)
         commands = MutuallyExclusiveCallbackGroup()
         self.create_subscription(JointTrajectory, 'joint_trajectory', self._on_trajectory,
-                                 COMMAND_QOS, callback_group=commands)
+                                 TRAJECTORY_QOS, callback_group=commands)
         self.create_subscription(JointState, 'joint_command', self._on_joint_command,
-                                 COMMAND_QOS, callback_group=commands)
+                                 TRAJECTORY_QOS, callback_group=commands)
         # Services wait for the SYNC thread; reentrant so they never hold up each other,
         # the command subscriptions or the diagnostics timer in a multi-threaded executor.
         services = ReentrantCallbackGroup()

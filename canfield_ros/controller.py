@@ -61,12 +61,12 @@ from rcl_interfaces.msg import (
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
+from canfield_ros.qos import COMMAND_QOS, FEEDBACK_QOS, LATCHED_QOS, MARKER_QOS, TRAJECTORY_QOS
 from canfield_ros.kinematics import (
     Geometry,
     Limits,
@@ -95,45 +95,10 @@ from canfield_ros.ros_conversions import (
 )
 
 __all__ = [
-    "COMMAND_QOS",
-    "TRAJECTORY_QOS",
-    "FEEDBACK_QOS",
-    "STATE_QOS",
-    "LATCHED_QOS",
-    "MARKER_QOS",
     "DEFAULT_PARAMETERS",
     "ControllerNode",
     "main",
 ]
-
-#: Commands: reliable, and only the newest pending one is kept (latest wins, no backlog).
-COMMAND_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
-#: The trajectory to the CAN bridge: reliable, depth 10 (the bridge's subscription).
-TRAJECTORY_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
-#: High-rate feedback in (joint_states) and out (state/*): sensor data.
-FEEDBACK_QOS = qos_profile_sensor_data
-STATE_QOS = qos_profile_sensor_data
-#: State that late joiners need (status, faults): transient local, depth 1.
-LATCHED_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
-#: Fault messages: transient local; a few kept so faults of two motors both arrive.
-FAULT_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
-#: RViz markers: reliable, newest only.
-MARKER_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
 
 #: Parameter defaults; equal to config/geometry.yaml and config/controller.yaml.
 DEFAULT_PARAMETERS: dict[str, Any] = {
@@ -305,9 +270,9 @@ class ControllerNode(Node):
         self._last_status: dict[str, Any] = {"last_command": "none", "result": "none", "reason": ""}
 
         self._trajectory_pub = self.create_publisher(JointTrajectory, "joint_trajectory", TRAJECTORY_QOS)
-        self._pose_pub = self.create_publisher(PoseStamped, "state/pose", STATE_QOS)
-        self._pointing_pub = self.create_publisher(JointState, "state/pointing", STATE_QOS)
-        self._tpp_pub = self.create_publisher(JointState, "state/tpp", STATE_QOS)
+        self._pose_pub = self.create_publisher(PoseStamped, "state/pose", FEEDBACK_QOS)
+        self._pointing_pub = self.create_publisher(JointState, "state/pointing", FEEDBACK_QOS)
+        self._tpp_pub = self.create_publisher(JointState, "state/tpp", FEEDBACK_QOS)
         self._status_pub = self.create_publisher(DiagnosticStatus, "status", LATCHED_QOS)
         self._marker_pub = self.create_publisher(MarkerArray, "markers", MARKER_QOS)
 
@@ -316,7 +281,7 @@ class ControllerNode(Node):
         self.create_subscription(JointState, "command/pointing", self._on_pointing, COMMAND_QOS)
         self.create_subscription(Vector3Stamped, "command/direction", self._on_direction, COMMAND_QOS)
         self.create_subscription(JointState, "joint_states", self._on_joint_states, FEEDBACK_QOS)
-        self.create_subscription(DiagnosticStatus, "fault", self._on_fault, FAULT_QOS)
+        self.create_subscription(DiagnosticStatus, "fault", self._on_fault, LATCHED_QOS)
 
         self.create_service(Trigger, "enable", self._on_enable)
         self.create_service(Trigger, "disable", self._on_disable)

@@ -38,11 +38,11 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from canfield_ros import canopen_protocol as cp
+from canfield_ros.qos import FEEDBACK_QOS
 from canfield_ros.can_bus import FrameDispatcher, open_bus
 from canfield_ros.canopen_protocol import Cia402State, MotorUnits, NmtState
 from canfield_ros.drive_model import (DEFAULT_MASTER_NODE_ID, Frame, MotorModelParameters,
@@ -496,7 +496,7 @@ class DriveSimulatorNode(Node):
         self._ground_truth_publisher = None
         if self._param('publish_ground_truth'):
             self._ground_truth_publisher = self.create_publisher(
-                JointState, 'drive_sim/ground_truth', qos_profile_sensor_data)
+                JointState, 'drive_sim/ground_truth', FEEDBACK_QOS)
             self.create_timer(1.0 / self._param('ground_truth_rate'),
                               self._publish_ground_truth)
         self.get_logger().info(

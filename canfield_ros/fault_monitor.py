@@ -61,17 +61,16 @@ import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
-                       qos_profile_sensor_data)
 from sensor_msgs.msg import JointState, PointCloud2
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker
 
+from canfield_ros.parameters import parameter_descriptor
+from canfield_ros.qos import DIAGNOSTICS_QOS, FEEDBACK_QOS, LATCHED_QOS
 from canfield_ros.config import geometry_from_parameters, limits_from_parameters
 from canfield_ros.stall_detector import (MOTOR_COUNT, FeedbackSample, Stall, StallDetector,
                                          StallThresholds, drive_report_from_values)
@@ -81,19 +80,7 @@ from canfield_ros.workspace_msgs import (format_range, marker_from_points,
                                          point_cloud_from_points, workspace_points,
                                          workspace_summary)
 
-__all__ = ['FaultMonitorNode', 'main', 'DEFAULT_PARAMETERS', 'FEEDBACK_QOS',
-           'DIAGNOSTICS_QOS', 'STATE_QOS', 'FAULT_VALUE_KEYS', 'JOINT_NAMES']
-
-#: High-rate feedback from the bridge: newest sample wins.
-FEEDBACK_QOS = qos_profile_sensor_data
-#: /diagnostics, as the bridge, diagnostic_aggregator and rqt_robot_monitor use it.
-DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                             reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.VOLATILE)
-#: State that late joiners need (fault, workspace): the latest message is kept.
-STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                       reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+__all__ = ['FaultMonitorNode', 'main', 'DEFAULT_PARAMETERS', 'FAULT_VALUE_KEYS', 'JOINT_NAMES']
 
 #: Joint names of the bridge's JointState messages, motor 1 first.
 JOINT_NAMES = ('theta1', 'theta2', 'theta3')
@@ -147,50 +134,37 @@ _OK_COLOR = (0.1, 0.7, 0.2, 0.8)
 _FAULT_COLOR = (1.0, 0.45, 0.0, 0.9)
 
 
-def _descriptor(description: str, *, read_only: bool = False,
-                float_range: tuple[float, float] | None = None,
-                integer_range: tuple[int, int] | None = None,
-                constraints: str = '') -> ParameterDescriptor:
-    descriptor = ParameterDescriptor(description=description, read_only=read_only,
-                                     additional_constraints=constraints)
-    if float_range is not None:
-        descriptor.floating_point_range = [FloatingPointRange(
-            from_value=float(float_range[0]), to_value=float(float_range[1]), step=0.0)]
-    if integer_range is not None:
-        descriptor.integer_range = [IntegerRange(
-            from_value=int(integer_range[0]), to_value=int(integer_range[1]), step=1)]
-    return descriptor
 
 
 def _descriptors() -> dict[str, ParameterDescriptor]:
-    descriptors = {name: _descriptor(_THRESHOLD_DESCRIPTIONS[name],
+    descriptors = {name: parameter_descriptor(_THRESHOLD_DESCRIPTIONS[name],
                                      float_range=StallThresholds.ranges()[name])
                    for name in _THRESHOLD_NAMES}
     descriptors.update({
-        'base_frame_id': _descriptor('frame_id of the workspace cloud and marker (the base '
+        'base_frame_id': parameter_descriptor('frame_id of the workspace cloud and marker (the base '
                                      'frame of docs/kinematics-conventions.md)',
                                      read_only=True),
-        'workspace_tilt_samples': _descriptor('Tilt cells of the workspace grid over the '
+        'workspace_tilt_samples': parameter_descriptor('Tilt cells of the workspace grid over the '
                                               'upper hemisphere', read_only=True,
                                               integer_range=(1, 1000)),
-        'workspace_azimuth_samples': _descriptor('Azimuth cells of the workspace grid',
+        'workspace_azimuth_samples': parameter_descriptor('Azimuth cells of the workspace grid',
                                                  read_only=True, integer_range=(1, 4000)),
-        'diagnostics_period': _descriptor('Period of the fault status on /diagnostics [s] '
+        'diagnostics_period': parameter_descriptor('Period of the fault status on /diagnostics [s] '
                                           '(it is also sent on every change)', read_only=True,
                                           float_range=(0.01, 60.0)),
-        'geometry.b': _descriptor('Hinge spacing b of both plates [m] (config/geometry.yaml)',
+        'geometry.b': parameter_descriptor('Hinge spacing b of both plates [m] (config/geometry.yaml)',
                                   read_only=True, float_range=(1e-6, 100.0)),
-        'geometry.l': _descriptor('Link length l [m] (config/geometry.yaml)', read_only=True,
+        'geometry.l': parameter_descriptor('Link length l [m] (config/geometry.yaml)', read_only=True,
                                   float_range=(1e-6, 100.0)),
-        'motor_limits.lower': _descriptor('Lower limit of each base angle theta_i [rad] '
+        'motor_limits.lower': parameter_descriptor('Lower limit of each base angle theta_i [rad] '
                                           '(config/geometry.yaml)', read_only=True,
                                           constraints='3 finite values, each below upper'),
-        'motor_limits.upper': _descriptor('Upper limit of each base angle theta_i [rad] '
+        'motor_limits.upper': parameter_descriptor('Upper limit of each base angle theta_i [rad] '
                                           '(config/geometry.yaml)', read_only=True,
                                           constraints='3 finite values, each above lower'),
-        'plunge_limits.lower': _descriptor('Smallest plunge [m] (config/geometry.yaml)',
+        'plunge_limits.lower': parameter_descriptor('Smallest plunge [m] (config/geometry.yaml)',
                                            read_only=True, float_range=(0.0, 100.0)),
-        'plunge_limits.upper': _descriptor('Largest plunge [m] (config/geometry.yaml)',
+        'plunge_limits.upper': parameter_descriptor('Largest plunge [m] (config/geometry.yaml)',
                                            read_only=True, float_range=(0.0, 100.0)),
     })
     return descriptors
@@ -251,9 +225,9 @@ class FaultMonitorNode(Node):
         # Motor -> (ROS time of detection, detection latency), s.
         self._detections: dict[int, tuple[float, float]] = {}
 
-        self._fault_pub = self.create_publisher(DiagnosticStatus, 'fault', STATE_QOS)
-        self._cloud_pub = self.create_publisher(PointCloud2, 'workspace', STATE_QOS)
-        self._marker_pub = self.create_publisher(Marker, 'workspace_marker', STATE_QOS)
+        self._fault_pub = self.create_publisher(DiagnosticStatus, 'fault', LATCHED_QOS)
+        self._cloud_pub = self.create_publisher(PointCloud2, 'workspace', LATCHED_QOS)
+        self._marker_pub = self.create_publisher(Marker, 'workspace_marker', LATCHED_QOS)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                       DIAGNOSTICS_QOS)
         self.create_subscription(JointState, 'joint_states', self._on_joint_states,

@@ -19,12 +19,12 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState, PointCloud2
 from std_srvs.srv import Trigger
 
 from canfield_ros import kinematics as kin
 from canfield_ros.config import load_geometry_and_limits
+from canfield_ros.qos import COMMAND_QOS, FEEDBACK_QOS, LATCHED_QOS
 from canfield_ros.drive_sim import DriveSimulator
 
 __all__ = [
@@ -65,13 +65,6 @@ class SimulatorInjector:
     def blocked(self, motor: int) -> bool:
         return bool(self._simulator.drive(motor).blocked)
 
-_COMMAND_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                          history=HistoryPolicy.KEEP_LAST)
-_LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                          history=HistoryPolicy.KEEP_LAST)
-
-
 def _angle_between(first: Sequence[float], second: Sequence[float]) -> float:
     """Angle between two pointing directions given as (tilt, azimuth, ...), rad."""
     a = kin.direction_from_tilt_azimuth(first[0], first[1])
@@ -95,17 +88,17 @@ class ScenarioClient(Node):
         self.faults: list[tuple[float, DiagnosticStatus]] = []
         self.workspaces: list[tuple[float, PointCloud2]] = []
         self._command_publishers = {
-            scheme: self.create_publisher(JointState, f"command/{scheme}", _COMMAND_QOS)
+            scheme: self.create_publisher(JointState, f"command/{scheme}", COMMAND_QOS)
             for scheme in ("base_angles", "tpp", "pointing")
         }
-        self._direction = self.create_publisher(Vector3Stamped, "command/direction", _COMMAND_QOS)
+        self._direction = self.create_publisher(Vector3Stamped, "command/direction", COMMAND_QOS)
         self.create_subscription(JointState, "state/pointing", self._on_pointing,
-                                 qos_profile_sensor_data)
+                                 FEEDBACK_QOS)
         self.create_subscription(JointState, "joint_states", self._on_joints,
-                                 qos_profile_sensor_data)
-        self.create_subscription(DiagnosticStatus, "status", self._on_status, _LATCHED_QOS)
-        self.create_subscription(DiagnosticStatus, "fault", self._on_fault, _LATCHED_QOS)
-        self.create_subscription(PointCloud2, "workspace", self._on_workspace, _LATCHED_QOS)
+                                 FEEDBACK_QOS)
+        self.create_subscription(DiagnosticStatus, "status", self._on_status, LATCHED_QOS)
+        self.create_subscription(DiagnosticStatus, "fault", self._on_fault, LATCHED_QOS)
+        self.create_subscription(PointCloud2, "workspace", self._on_workspace, LATCHED_QOS)
         self._trigger_clients: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ recording
@@ -464,3 +457,156 @@ def run_failure_scenario(
         timeline={"onset": onset, "detected": detected_at, "workspace": workspace_at},
         duration_s=time.monotonic() - started,
     )
+
+
+# ======================================================================================
+# Fault injection into a drive simulator in another process (through its parameters)
+# ======================================================================================
+from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
+from rclpy.parameter import Parameter, parameter_value_to_python  # noqa: E402
+
+__all__.append("ParameterInjector")
+
+
+class ParameterInjector:
+    """:class:`FaultInjector` over a ``drive_sim`` node in another process.
+
+    Blocks a motor through the simulator's live parameters ``fault.blockage`` (int per
+    motor: 0 none, 1 reported, 2 silent) and ``fault.blockage_angle`` (rad per motor, NaN
+    = where the motor is), set with the node's ``rcl_interfaces/srv/SetParameters``
+    service; detects the onset from the simulator's ground truth
+    (``<simulator>/ground_truth``, sensor_msgs/JointState of the true base angles): a
+    motor is jammed when it stands (true velocity 0) at the jam angle.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        Node for the service clients and the ground-truth subscription; it must be
+        spinning in another thread (the calls here wait on their futures).
+    simulator : str
+        Fully qualified name of the simulator node.
+    timeout : float
+        Longest wait for a service and its answer, s.
+
+    Raises
+    ------
+    RuntimeError
+        From the methods, when a service is not available, does not answer in time or
+        refuses a parameter.
+    """
+
+    #: How close (rad) the true angle must be to the jam angle; the simulator sets it
+    #: exactly, so this only absorbs float formatting.
+    ANGLE_TOLERANCE = 1e-9
+
+    def __init__(self, node: Node, simulator: str = "/canfield/drive_sim",
+                 timeout: float = 5.0) -> None:
+        if not (math.isfinite(timeout) and timeout > 0):
+            raise ValueError(f"timeout = {timeout!r} must be > 0 s")
+        self._node = node
+        self._simulator = simulator.rstrip("/")
+        self._timeout = timeout
+        self._lock = threading.Lock()
+        self._set_client = node.create_client(SetParameters, f"{self._simulator}/set_parameters")
+        self._get_client = node.create_client(GetParameters, f"{self._simulator}/get_parameters")
+        # Motor -> jam angle (rad; NaN: wherever the motor was when armed).
+        self._armed: dict[int, float] = {}
+        self._truth: JointState | None = None
+        node.create_subscription(JointState, f"{self._simulator}/ground_truth",
+                                 self._on_ground_truth, FEEDBACK_QOS)
+
+    # ------------------------------------------------------------------ plumbing
+    def _on_ground_truth(self, message: JointState) -> None:
+        with self._lock:
+            self._truth = message
+
+    def _call(self, client: Any, request: Any) -> Any:
+        if not client.wait_for_service(timeout_sec=self._timeout):
+            raise RuntimeError(f"service {client.srv_name} is not available")
+        done = threading.Event()
+        future = client.call_async(request)
+        future.add_done_callback(lambda _: done.set())
+        if not done.wait(self._timeout):
+            raise RuntimeError(f"service {client.srv_name} did not answer within "
+                               f"{self._timeout} s")
+        return future.result()
+
+    def _get(self, names: list[str]) -> list[Any]:
+        response = self._call(self._get_client, GetParameters.Request(names=names))
+        if len(response.values) != len(names):
+            raise RuntimeError(f"{self._simulator} answered {len(response.values)} values "
+                               f"for {names}")
+        values = [parameter_value_to_python(value) for value in response.values]
+        missing = [name for name, value in zip(names, values) if value is None]
+        if missing:
+            raise RuntimeError(f"{self._simulator} has no parameters {missing}")
+        return values
+
+    def _set(self, parameters: list[Parameter]) -> None:
+        """Set ``parameters`` one after the other, in this order (as the service does)."""
+        request = SetParameters.Request(parameters=[p.to_parameter_msg() for p in parameters])
+        response = self._call(self._set_client, request)
+        for parameter, result in zip(parameters, response.results):
+            if not result.successful:
+                raise RuntimeError(f"{self._simulator} refused {parameter.name} = "
+                                   f"{parameter.value!r}: {result.reason}")
+
+    def _fault_state(self, motor: int) -> tuple[list[int], list[float]]:
+        if isinstance(motor, bool) or not isinstance(motor, int) or motor < 1:
+            raise ValueError(f"motor {motor!r} must be 1, 2 or 3")
+        modes, angles, ground_truth = self._get(
+            ["fault.blockage", "fault.blockage_angle", "publish_ground_truth"])
+        if motor > len(modes):
+            raise ValueError(f"motor {motor} is not one of the simulator's {len(modes)} motors")
+        if not ground_truth:
+            # Read-only: it can only be switched on at start-up.
+            raise RuntimeError(f"{self._simulator} runs with publish_ground_truth false: start "
+                               "it with -p publish_ground_truth:=true to detect the onset")
+        return [int(m) for m in modes], [float(a) for a in angles]
+
+    # ------------------------------------------------------------------ FaultInjector
+    def inject_blockage(self, motor: int, angle: float, reported: bool) -> None:
+        """Arm an obstacle for ``motor`` at base angle ``angle`` (rad; NaN: where it is).
+
+        Returns once the simulator has applied it.
+        """
+        angle = float(angle)
+        if math.isinf(angle):
+            raise ValueError(f"blockage angle = {angle!r} must be finite or NaN")
+        modes, angles = self._fault_state(motor)
+        modes[motor - 1] = 1 if reported else 2
+        angles[motor - 1] = angle
+        with self._lock:
+            self._armed[motor] = angle
+        # The angle first: the mode change is what arms the blockage, at the angle then set.
+        self._set([Parameter("fault.blockage_angle", Parameter.Type.DOUBLE_ARRAY, angles),
+                   Parameter("fault.blockage", Parameter.Type.INTEGER_ARRAY, modes)])
+
+    def clear_blockage(self, motor: int) -> None:
+        """Remove the blockage of ``motor``; returns once the simulator has applied it."""
+        modes, angles = self._fault_state(motor)
+        modes[motor - 1] = 0
+        angles[motor - 1] = math.nan
+        with self._lock:
+            self._armed.pop(motor, None)
+        # The mode first: a NaN angle with the blockage still set would jam it where it is.
+        self._set([Parameter("fault.blockage", Parameter.Type.INTEGER_ARRAY, modes),
+                   Parameter("fault.blockage_angle", Parameter.Type.DOUBLE_ARRAY, angles)])
+
+    def blocked(self, motor: int) -> bool:
+        """Whether the latest ground truth shows ``motor`` jammed: standing at the jam angle."""
+        with self._lock:
+            truth = self._truth
+            angle = self._armed.get(motor)
+        if truth is None or angle is None:
+            return False
+        index = motor - 1
+        if index >= min(len(truth.position), len(truth.velocity)):
+            return False
+        at_angle = math.isnan(angle) or abs(truth.position[index] - angle) <= self.ANGLE_TOLERANCE
+        return bool(at_angle and truth.velocity[index] == 0.0)
+
+    def true_angles(self) -> list[float] | None:
+        """The latest true base angles (rad), or None before the first ground truth."""
+        with self._lock:
+            return None if self._truth is None else list(self._truth.position)

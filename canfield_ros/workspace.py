@@ -29,7 +29,6 @@ from numpy.typing import ArrayLike, NDArray
 
 from canfield_ros.kinematics import (
     ARM_COUNT,
-    KNEE_OUT,
     Failure,
     Geometry,
     Limits,

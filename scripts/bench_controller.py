@@ -106,7 +106,7 @@ def main() -> int:
     from std_srvs.srv import Trigger
     from trajectory_msgs.msg import JointTrajectory
 
-    from canfield_ros.controller import COMMAND_QOS, FEEDBACK_QOS, TRAJECTORY_QOS
+    from canfield_ros.qos import COMMAND_QOS, FEEDBACK_QOS, TRAJECTORY_QOS
     from canfield_ros.kinematics import Geometry, Limits, base_angles_from_pointing
     from canfield_ros.ros_conversions import seconds_from_time
     from canfield_ros.setpoint_stream import Trajectory as BridgeTrajectory

@@ -69,7 +69,8 @@ class Chain:
 
         from canfield_ros.can_bridge import CanBridgeNode
         from canfield_ros.drive_sim import DriveSimulator
-        from canfield_ros.fault_monitor import STATE_QOS, FaultMonitorNode
+        from canfield_ros.fault_monitor import FaultMonitorNode
+        from canfield_ros.qos import LATCHED_QOS
 
         self.context = Context()
         rclpy.init(context=self.context)
@@ -85,9 +86,9 @@ class Chain:
         self.faults: list[tuple[float, Any]] = []
         self.clouds: list[tuple[float, Any]] = []
         self.probe.create_subscription(DiagnosticStatus, 'fault', self._record(self.faults),
-                                       STATE_QOS)
+                                       LATCHED_QOS)
         self.probe.create_subscription(PointCloud2, 'workspace', self._record(self.clouds),
-                                       STATE_QOS)
+                                       LATCHED_QOS)
         self.command_pub = self.probe.create_publisher(JointState, 'joint_command', 10)
         # The bridge's services are private to it; clear_fault is the monitor's.
         self.clients = {name: self.probe.create_client(Trigger, service) for name, service in (

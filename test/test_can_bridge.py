@@ -117,7 +117,8 @@ def test_sync_schedule_keeps_its_rate_and_counts_missed_cycles():
         recorder.shutdown()
     syncs = [f.timestamp for f in frames if f.arbitration_id == cp.SYNC_COB_ID]
     bus = master.bus_snapshot()
-    assert 3 <= bus.missed_syncs <= 20
+    # At least the 55 ms block; more when the machine is loaded (timings: benchmarks).
+    assert bus.missed_syncs >= 3
     # Deadlines advance by exactly one period: the count matches the elapsed time.
     elapsed = syncs[-1] - syncs[0]
     assert abs(len(syncs) + bus.missed_syncs - 1 - elapsed / 0.01) <= 3

@@ -26,15 +26,12 @@ from std_srvs.srv import Trigger  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 from visualization_msgs.msg import MarkerArray  # noqa: E402
 
-from canfield_ros.controller import (  # noqa: E402
+from canfield_ros.controller import DEFAULT_PARAMETERS, ControllerNode  # noqa: E402
+from canfield_ros.qos import (  # noqa: E402
     COMMAND_QOS,
-    DEFAULT_PARAMETERS,
-    FAULT_QOS,
     FEEDBACK_QOS,
     LATCHED_QOS,
-    STATE_QOS,
     TRAJECTORY_QOS,
-    ControllerNode,
 )
 from canfield_ros.kinematics import (  # noqa: E402
     Geometry,
@@ -98,7 +95,7 @@ class Probe(Node):
             for scheme in ("base_angles", "tpp", "pointing")
         }
         self.direction = self.create_publisher(Vector3Stamped, "command/direction", COMMAND_QOS)
-        self.fault = self.create_publisher(DiagnosticStatus, "fault", FAULT_QOS)
+        self.fault = self.create_publisher(DiagnosticStatus, "fault", LATCHED_QOS)
         self.trajectories: list[JointTrajectory] = []
         self.statuses: list[DiagnosticStatus] = []
         self.pointing: list[JointState] = []
@@ -107,9 +104,9 @@ class Probe(Node):
         self.markers: list[MarkerArray] = []
         self.create_subscription(JointTrajectory, "joint_trajectory", self.trajectories.append, TRAJECTORY_QOS)
         self.create_subscription(DiagnosticStatus, "status", self.statuses.append, LATCHED_QOS)
-        self.create_subscription(JointState, "state/pointing", self.pointing.append, STATE_QOS)
-        self.create_subscription(JointState, "state/tpp", self.tpp.append, STATE_QOS)
-        self.create_subscription(PoseStamped, "state/pose", self.poses.append, STATE_QOS)
+        self.create_subscription(JointState, "state/pointing", self.pointing.append, FEEDBACK_QOS)
+        self.create_subscription(JointState, "state/tpp", self.tpp.append, FEEDBACK_QOS)
+        self.create_subscription(PoseStamped, "state/pose", self.poses.append, FEEDBACK_QOS)
         self.create_subscription(MarkerArray, "markers", self.markers.append, 10)
         self.clients_ = {name: self.create_client(Trigger, name) for name in ("enable", "disable", "stop", "home")}
 

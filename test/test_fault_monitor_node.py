@@ -57,8 +57,8 @@ class Probe:
         from std_srvs.srv import Trigger
         from visualization_msgs.msg import Marker
 
-        from canfield_ros.fault_monitor import (DIAGNOSTICS_QOS, FEEDBACK_QOS, STATE_QOS,
-                                                FaultMonitorNode)
+        from canfield_ros.fault_monitor import FaultMonitorNode
+        from canfield_ros.qos import DIAGNOSTICS_QOS, FEEDBACK_QOS, LATCHED_QOS
 
         self.monitor = FaultMonitorNode(
             context=context,
@@ -70,11 +70,11 @@ class Probe:
         self.markers: list[Any] = []
         self.monitor_diagnostics: list[Any] = []
         self.node.create_subscription(DiagnosticStatus, 'fault', self._append(self.faults),
-                                      STATE_QOS)
+                                      LATCHED_QOS)
         self.node.create_subscription(PointCloud2, 'workspace', self._append(self.clouds),
-                                      STATE_QOS)
+                                      LATCHED_QOS)
         self.node.create_subscription(Marker, 'workspace_marker', self._append(self.markers),
-                                      STATE_QOS)
+                                      LATCHED_QOS)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics,
                                       DIAGNOSTICS_QOS)
         self.states_pub = self.node.create_publisher(JointState, 'joint_states', FEEDBACK_QOS)

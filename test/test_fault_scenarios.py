@@ -42,7 +42,8 @@ class Scenario:
 
         from canfield_ros.can_bridge import CanBridgeNode
         from canfield_ros.drive_sim import DriveSimulator
-        from canfield_ros.fault_monitor import STATE_QOS, FaultMonitorNode
+        from canfield_ros.fault_monitor import FaultMonitorNode
+        from canfield_ros.qos import LATCHED_QOS
 
         self.channel = f'fault-{uuid.uuid4().hex[:10]}'
         self.sim = DriveSimulator(interface='virtual', channel=self.channel).start()
@@ -57,9 +58,9 @@ class Scenario:
         self.faults: list[tuple[float, Any]] = []
         self.clouds: list[tuple[float, Any]] = []
         self.probe.create_subscription(DiagnosticStatus, 'fault', self._record(self.faults),
-                                       STATE_QOS)
+                                       LATCHED_QOS)
         self.probe.create_subscription(PointCloud2, 'workspace', self._record(self.clouds),
-                                       STATE_QOS)
+                                       LATCHED_QOS)
         self.command_pub = self.probe.create_publisher(JointState, 'joint_command', 10)
         # The bridge's services are private to it; clear_fault is the monitor's.
         self.clients = {name: self.probe.create_client(Trigger, service) for name, service in (
