@@ -251,6 +251,7 @@ class ScenarioReport:
     degraded_targets: list[dict[str, Any]]
     steps: list[str] = field(default_factory=list)
     fault_cause: str = ""
+    fault_received_latency_s: float = math.nan
     timeline: dict[str, float] = field(default_factory=dict)
     duration_s: float = 0.0
 
@@ -265,6 +266,7 @@ class ScenarioReport:
             "max_pointing_error_normal_rad": self.max_pointing_error_normal_rad,
             "degraded_targets": self.degraded_targets,
             "fault_cause": self.fault_cause,
+            "fault_received_latency_s": self.fault_received_latency_s,
             "duration_s": self.duration_s,
             "steps": self.steps,
         }
@@ -373,10 +375,12 @@ def run_failure_scenario(
         raise RuntimeError(f"fault slew rejected: {status.get('reason')}")
     fault_count = len(client.faults)
     onset = None
+    onset_wall = math.nan
     deadline = time.monotonic() + float(status.get("duration", "2")) + 3.0
     while time.monotonic() < deadline:
         if onset is None and injector.blocked(motor):
             onset = time.monotonic()
+            onset_wall = time.time()  # the clock of the monitor's ROS time stamps
         if onset is not None and any(
             f.level == DiagnosticStatus.ERROR for _, f in client.faults[fault_count:]
         ):
@@ -393,12 +397,21 @@ def run_failure_scenario(
     client.wait_for(lambda: len(client.workspaces) > workspaces_before, 3.0,
                     "the reduced workspace")
     workspace_at = client.workspaces[workspaces_before][0]
-    detection_latency = detected_at - onset
-    workspace_latency = max(0.0, workspace_at - detected_at)
+    # Latencies on the monitor's own clock (its ROS time is the system time): from the
+    # jam to its detection, and from there to the workspace's stamp. Delivery to this
+    # client is reported separately.
+    detection_time = float(fault_values.get("time", "nan"))
+    detection_latency = detection_time - onset_wall
+    cloud_stamp = client.workspaces[workspaces_before][1].header.stamp
+    cloud_time = cloud_stamp.sec + 1e-9 * cloud_stamp.nanosec
+    workspace_latency = (cloud_time - detection_time if cloud_time > 0.0
+                         else max(0.0, workspace_at - detected_at))
+    delivery_latency = detected_at - onset
     stuck_angle = float(fault_values.get("stuck_angle", "nan"))
     reduced_fraction = _reachable_fraction(fault)
     note(f"motor {motor} blocked at {jam:.4f} rad ({'reported' if options.reported else 'silent'}); "
-         f"fault detected after {1e3 * detection_latency:.1f} ms: {fault_values.get('cause', '')}")
+         f"fault detected after {1e3 * detection_latency:.1f} ms (received here after "
+         f"{1e3 * delivery_latency:.1f} ms): {fault_values.get('cause', '')}")
     note(f"reduced workspace published {1e3 * workspace_latency:.1f} ms after detection: "
          f"{100 * reduced_fraction:.1f}% of the hemisphere (stuck at {stuck_angle:.4f} rad)")
     client.wait_still(timeout=5.0)
@@ -454,6 +467,7 @@ def run_failure_scenario(
         degraded_targets=degraded,
         steps=steps,
         fault_cause=fault_values.get("cause", ""),
+        fault_received_latency_s=delivery_latency,
         timeline={"onset": onset, "detected": detected_at, "workspace": workspace_at},
         duration_s=time.monotonic() - started,
     )

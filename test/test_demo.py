@@ -30,3 +30,33 @@ def test_paper_study_writes_figures_and_report(tmp_path):
     for figure in data["figures"]:
         assert Path(figure).read_bytes()[:4] == b"\x89PNG"
     assert len(data["figures"]) == 3
+
+
+@pytest.mark.ros
+def test_main_job_runs_the_failure_scenario(tmp_path):
+    """The README's first command, in one process: report keys and what they must say."""
+    report = tmp_path / "report.json"
+    done = subprocess.run(
+        [EXECUTABLE, "--out", str(tmp_path), "--report", str(report), "--motor", "3"],
+        capture_output=True, text=True, timeout=240,
+    )
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert "Traceback" not in done.stderr
+    data = json.loads(report.read_text())
+    for key in ("stuck_motor", "stuck_angle", "detection_latency_s", "workspace_latency_s",
+                "reachable_fraction_nominal", "reachable_fraction_reduced",
+                "max_pointing_error_normal_rad", "degraded_targets"):
+        assert key in data, key
+    assert data["stuck_motor"] == 3
+    assert 0.0 < data["detection_latency_s"] < 1.0  # loose: timings are benchmarks
+    assert 0.0 < data["reachable_fraction_reduced"] < data["reachable_fraction_nominal"]
+    assert data["max_pointing_error_normal_rad"] <= 1e-6
+    executed = [t for t in data["degraded_targets"] if t.get("error_rad") is not None]
+    assert executed, data["degraded_targets"]
+    for target in executed:
+        assert set(target) >= {"commanded", "achieved", "error_rad", "projected"}
+        assert target["stuck_motor_motion_rad"] <= 1e-6  # the stuck motor never moved
+        if not target["projected"]:
+            assert target["error_rad"] <= 1e-4
+    for figure in data["figures"]:
+        assert Path(figure).read_bytes()[:4] == b"\x89PNG"
