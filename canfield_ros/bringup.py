@@ -12,6 +12,7 @@ import os
 import threading
 from typing import Any, Mapping
 
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
@@ -93,6 +94,7 @@ class CanfieldSystem:
         for node in self.nodes:
             self.executor.add_node(node)
         self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
 
     def add_node(self, node: Node) -> None:
         """Spin another node (e.g. a client) on the system's executor."""
@@ -107,10 +109,17 @@ class CanfieldSystem:
         return self
 
     def _spin(self) -> None:
+        # spin_once in a loop rather than spin(): shutdown() stops the loop and joins the
+        # thread before the executor is torn down, so no callback runs on a dying node.
         try:
-            self.executor.spin()
+            while not self._stop.is_set() and self.executor.context.ok():
+                self.executor.spin_once(timeout_sec=0.05)
         except ExternalShutdownException:
             pass  # the context was shut down under us: normal at exit
+        except RCLError:
+            # Ctrl-C can shut the context down while the wait set is being built.
+            if self.executor.context.ok():
+                raise
 
     def spin_forever(self) -> None:
         """Spin in the calling thread until the context shuts down (Ctrl-C)."""
@@ -122,12 +131,14 @@ class CanfieldSystem:
         The bridge halts and disables the drives in its own teardown, which needs no
         executor.
         """
-        self.executor.shutdown(timeout_sec=2.0)
+        self._stop.set()
         if self._thread is not None:
-            self._thread.join(timeout=2.0)
+            self._thread.join(timeout=5.0)
             self._thread = None
         for node in reversed(self.nodes):
+            self.executor.remove_node(node)
             node.destroy_node()
+        self.executor.shutdown(timeout_sec=2.0)
 
     def __enter__(self) -> "CanfieldSystem":
         return self.start()

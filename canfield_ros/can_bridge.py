@@ -87,11 +87,10 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import MultiThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -100,6 +99,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from canfield_ros import canopen_protocol as cp
+from canfield_ros.runner import run_node
 from canfield_ros.parameters import parameter_descriptor
 from canfield_ros.qos import DIAGNOSTICS_QOS, FEEDBACK_QOS, TRAJECTORY_QOS
 from canfield_ros.bridge_master import (BAD_FRAME_KINDS, BridgeMaster, BusSnapshot, BusState,
@@ -684,25 +684,11 @@ class CanBridgeNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of the ``can_bridge`` executable."""
-    rclpy.init(args=args)
-    node = None
-    executor = MultiThreadedExecutor(num_threads=4)
-    try:
-        node = CanBridgeNode()
-        executor.add_node(node)
-        # Everything built so far lives as long as the process: keep it out of the
-        # cyclic garbage collector, whose full passes would otherwise stall the SYNC
-        # thread for tens of milliseconds.
-        gc.freeze()
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-
+    # Everything built before spinning lives as long as the process: gc.freeze keeps it
+    # out of the cyclic garbage collector, whose full passes would otherwise stall the
+    # SYNC thread for tens of milliseconds.
+    run_node(CanBridgeNode, args, make_executor=lambda: MultiThreadedExecutor(num_threads=4),
+             before_spin=lambda node: gc.freeze())
 
 if __name__ == '__main__':
     main()

@@ -47,7 +47,6 @@ from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from numpy.typing import NDArray
@@ -58,7 +57,6 @@ from rcl_interfaces.msg import (
     ParameterType,
     SetParametersResult,
 )
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -66,6 +64,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
+from canfield_ros.runner import run_node
 from canfield_ros.qos import COMMAND_QOS, FEEDBACK_QOS, LATCHED_QOS, MARKER_QOS, TRAJECTORY_QOS
 from canfield_ros.kinematics import (
     Geometry,
@@ -646,18 +645,7 @@ def _stuck_motors_from_fault(values: dict[str, str], level: int) -> dict[int, fl
 
 def main(args: list[str] | None = None) -> None:
     """Run the controller in namespace ``/canfield`` (remappable) until shut down."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ControllerNode(namespace="/canfield")
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-
+    run_node(lambda: ControllerNode(namespace="/canfield"), args)
 
 if __name__ == "__main__":
     main()

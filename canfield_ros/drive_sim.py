@@ -32,16 +32,15 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import can
-import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from canfield_ros import canopen_protocol as cp
+from canfield_ros.runner import run_node
 from canfield_ros.qos import FEEDBACK_QOS
 from canfield_ros.can_bus import FrameDispatcher, open_bus
 from canfield_ros.canopen_protocol import Cia402State, MotorUnits, NmtState
@@ -89,7 +88,7 @@ class DriveSimulatorConfig:
     initial_angles: tuple[float, ...] = (2.0, 2.0, 2.0)
     master_node_id: int = DEFAULT_MASTER_NODE_ID
     heartbeat_period_ms: int = 100
-    master_heartbeat_timeout_ms: int = 300
+    master_heartbeat_timeout_ms: int = 1000
     following_error_window: float = 0.1
     following_error_timeout_ms: int = 100
     seed: int = 0
@@ -534,7 +533,7 @@ class DriveSimulatorNode(Node):
             'Node id of the master heartbeat the drives consume', integer_range=(1, 127)))
         declare('heartbeat_period_ms', 100, _descriptor(
             'Producer heartbeat time of the drives, 0x1017 [ms]', integer_range=(0, 65535)))
-        declare('master_heartbeat_timeout_ms', 300, _descriptor(
+        declare('master_heartbeat_timeout_ms', 1000, _descriptor(
             'Consumer heartbeat time of the drives, 0x1016 [ms]; 0 = not monitored',
             integer_range=(0, 65535)))
         declare('following_error_window', 0.1, _descriptor(
@@ -724,18 +723,7 @@ class DriveSimulatorNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of the ``drive_sim`` executable."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = DriveSimulatorNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-
+    run_node(DriveSimulatorNode, args)
 
 if __name__ == '__main__':
     main()

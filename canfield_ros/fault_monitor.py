@@ -58,17 +58,16 @@ import time
 from typing import Any
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState, PointCloud2
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker
 
+from canfield_ros.runner import run_node
 from canfield_ros.parameters import parameter_descriptor
 from canfield_ros.qos import DIAGNOSTICS_QOS, FEEDBACK_QOS, LATCHED_QOS
 from canfield_ros.config import geometry_from_parameters, limits_from_parameters
@@ -473,21 +472,7 @@ class FaultMonitorNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of the ``fault_monitor`` executable."""
-    rclpy.init(args=args)
-    node = None
-    executor = SingleThreadedExecutor()
-    try:
-        node = FaultMonitorNode()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-
+    run_node(FaultMonitorNode, args)
 
 if __name__ == '__main__':
     main()

@@ -14,6 +14,7 @@
     master_node_id: 127                   # node id of the bridge's heartbeat (0x700 + id)
     heartbeat_period_ms: 100              # drives' producer heartbeat time, 0x1017 [ms]
     master_heartbeat_period_ms: 100       # bridge's heartbeat period [ms]
-    master_heartbeat_timeout_ms: 300      # drives' consumer heartbeat time, 0x1016 [ms]
+    master_heartbeat_timeout_ms: 1000     # drives' consumer heartbeat time, 0x1016 [ms]; 10 master periods, so a
+                                          # Python master stalled by a loaded machine is not taken for dead
     following_error_window: 0.1           # drives' following error window, 0x6065 [rad]
     following_error_timeout_ms: 100       # drives' following error time-out, 0x6066 [ms]

@@ -41,7 +41,9 @@ run_inner() {
     command -v candump >/dev/null 2>&1 || { say "candump not found (install can-utils)"; return 1; }
     ip link show "$CHANNEL" >/dev/null 2>&1 || { say "no $CHANNEL here"; return 1; }
     : > "$log"
-    candump -L "$CHANNEL" > "$log" 2>/dev/null &
+    # -r: a 4 MiB receive buffer (SO_RCVBUFFORCE as root), so bursts while candump waits
+    # on its log file (slow on the UML guest's hostfs, one CPU) are not dropped.
+    candump -L -r 4194304 "$CHANNEL" > "$log" 2>/dev/null &
     dump_pid=$!
     # Wait until candump holds its CAN socket, so no test frame goes unlogged.
     local i

@@ -449,7 +449,7 @@ def test_bridge_restart_starts_from_the_measured_position(harness):
     h.command([1.7, 2.3, 2.6])
     h.wait_for(lambda: np.allclose(h.measured(), [1.7, 2.3, 2.6], atol=0.002), 3.0)
     h.stop_bridge()
-    time.sleep(0.5)      # longer than the drives' master heartbeat time-out (0.3 s)
+    time.sleep(1.2)      # longer than the drives' master heartbeat time-out (1 s)
     resting = h.true_angles()
     # The drives stopped where they were (halted, disabled, then heartbeat fault).
     np.testing.assert_allclose(resting, [1.7, 2.3, 2.6], atol=0.01)

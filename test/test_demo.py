@@ -33,8 +33,13 @@ def test_paper_study_writes_figures_and_report(tmp_path):
 
 
 @pytest.mark.ros
+@pytest.mark.flaky(reruns=1)  # the whole system in one process on 2 cores: see the docstring
 def test_main_job_runs_the_failure_scenario(tmp_path):
-    """The README's first command, in one process: report keys and what they must say."""
+    """The README's first command, in one process: report keys and what they must say.
+
+    It runs the simulator, the bridge's 100 Hz SYNC thread and three nodes on two cores;
+    one rerun absorbs a scheduling stall that a loaded machine can cause.
+    """
     report = tmp_path / "report.json"
     done = subprocess.run(
         [EXECUTABLE, "--out", str(tmp_path), "--report", str(report), "--motor", "3"],

@@ -18,6 +18,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
+from typing import NamedTuple
 
 import pytest
 
@@ -121,6 +122,50 @@ def candump_frames(candump_log: pathlib.Path) -> Callable[[], list[tuple[str, in
     return lambda: read_candump_log(candump_log)
 
 
+class CandumpFrame(NamedTuple):
+    """One frame of a ``candump -L`` log, with its timestamp."""
+
+    #: Reception time, seconds since the epoch (candump's clock: ``time.time()``).
+    timestamp: float
+    #: Interface name, e.g. ``'vcan0'``.
+    channel: str
+    #: 11- or 29-bit CAN identifier.
+    arbitration_id: int
+    #: Payload (empty for remote frames).
+    data: bytes
+
+
+def read_candump_log_timed(path: pathlib.Path) -> list[CandumpFrame]:
+    """Parse a ``candump -L`` log into :class:`CandumpFrame` records, in log order.
+
+    Same lines as :func:`read_candump_log`, keeping the ``(seconds.micro)`` timestamp;
+    a partly written last line is skipped.
+    """
+    frames = []
+    for line in path.read_text().splitlines():
+        parts = line.split()
+        if len(parts) < 3 or "#" not in parts[2] or not parts[0].startswith("("):
+            continue
+        try:
+            timestamp = float(parts[0].strip("()"))
+            can_id, _, payload = parts[2].partition("#")
+            if payload.startswith("#"):  # CAN FD: flags nibble then data
+                payload = payload[2:]
+            if payload.startswith("R"):
+                payload = ""
+            frames.append(CandumpFrame(timestamp, parts[1], int(can_id, 16),
+                                       bytes.fromhex(payload)))
+        except ValueError:
+            continue
+    return frames
+
+
+@pytest.fixture(scope="session")
+def candump_records(candump_log: pathlib.Path) -> Callable[[], list[CandumpFrame]]:
+    """Callable returning the frames logged so far as timestamped :class:`CandumpFrame`."""
+    return lambda: read_candump_log_timed(candump_log)
+
+
 def start_python(
     args: Sequence[str],
     *,
@@ -180,3 +225,13 @@ def python_process() -> Iterator[Callable[..., subprocess.Popen]]:
     yield _start
     for proc in reversed(started):
         stop_process(proc)
+
+
+@pytest.fixture
+def stop_python_process() -> Callable[..., int]:
+    """:func:`stop_process` as a fixture: ``stop_python_process(proc, timeout_s=10.0)``.
+
+    For tests that stop a process themselves and check its exit code (``from conftest
+    import ...`` is unreliable, since test/ has a conftest.py too).
+    """
+    return stop_process

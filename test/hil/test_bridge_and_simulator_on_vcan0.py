@@ -1,0 +1,526 @@
+"""HIL scenario: ``drive_sim`` and ``can_bridge`` as separate processes on SocketCAN vcan0.
+
+Both executables run as a user starts them on a robot (``python -m canfield_ros.<node>
+--ros-args --params-file config/... -p can_interface:=socketcan -p can_channel:=vcan0``,
+plus one file of wider timing tolerances, :data:`HIL_PARAMETERS`); the test talks to
+them only through ROS (rclpy in this process) and reads the bus only through the tier's
+``candump -L vcan0`` log:
+
+1. enable (``/canfield/can_bridge/enable``), stream a smooth trajectory on
+   ``/canfield/joint_trajectory``: ``/canfield/joint_states`` stay put until its start
+   stamp, then follow its path (never ahead of it, loosely in time) and come back;
+2. a *reported* blockage of motor 2 injected while a trajectory moves it
+   (``fault.blockage`` via ``/canfield/drive_sim/set_parameters``): motor 2 stops,
+   ``/diagnostics`` says ERROR for ``canfield/can_bridge: motor2``, the drive sends
+   EMCY 0x7121; cleared and ``recover``\\ ed, all three are OK again and move;
+3. a *silent* blockage of motor 3 while it moves: no EMCY, but the bridge's following
+   error check turns ``motor3`` ERROR;
+4. SIGINT to both processes: the bridge halts, then disables, and both exit with 0;
+5. the candump log of the run: SYNC every ~10 ms, RPDO1/TPDO1/TPDO2 of the CiA 402
+   default mapping with their byte layout, heartbeats of the drives and of the master
+   (127), the EMCY frame, and the shutdown sequence.
+
+Runs in the HIL tier (``scripts/hil_tier.sh``: a UML guest, or a private netns with its
+own vcan0). The guest has one CPU: timing assertions are deliberately loose.
+"""
+from __future__ import annotations
+
+import math
+import pathlib
+import statistics
+import struct
+import subprocess
+import threading
+import time
+
+import numpy as np
+import pytest
+
+REPO = pathlib.Path(__file__).resolve().parents[2]
+CONFIG = REPO / 'config'
+JOINTS = ['theta1', 'theta2', 'theta3']
+NODE_IDS = (1, 2, 3)
+MASTER_NODE_ID = 127
+#: config/drives.yaml: counts per θ radian (1048576 counts/rev × gear 100, zero 0, dir +1).
+COUNTS_PER_RAD = 1048576 * 100.0 / (2.0 * math.pi)
+SYNC_PERIOD = 0.01          # config/can_bridge.yaml
+MAX_VELOCITY = 2.0          # config/can_bridge.yaml, setpoint limit [rad/s]
+#: Diagnostic levels (diagnostic_msgs/DiagnosticStatus).
+OK, WARN, ERROR, STALE = 0, 1, 2, 3
+#: Timing tolerances of this test only, in a parameter file after the package's: a UML
+#: guest on a busy host stalls for hundreds of milliseconds at a time (up to ~0.7 s seen),
+#: and the simulator, which wants about half of the guest's one CPU, then works through
+#: its backlog of received frames behind its own clock. A 300 ms consumer time of the
+#: master heartbeat (0x1016, config/drives.yaml) took that for a lost master (EMCY
+#: 0x8130, fault), and the bridge's 2 s state_change_timeout can run out during a
+#: recover. The heartbeat-loss reaction itself is tested in-process and over
+#: udp_multicast (test/test_can_bridge*.py).
+MASTER_HEARTBEAT_TIMEOUT_MS = 2000
+HIL_PARAMETERS = f"""\
+# test/hil/test_bridge_and_simulator_on_vcan0.py: timing tolerances for the UML guest
+/**:
+  ros__parameters:
+    master_heartbeat_timeout_ms: {MASTER_HEARTBEAT_TIMEOUT_MS}
+/**/can_bridge:
+  ros__parameters:
+    state_change_timeout: 6.0
+"""
+#: Process start-up in the UML guest (one CPU, imports ~3.5x slower than on the host).
+STARTUP_TIMEOUT = 40.0
+
+pytestmark = pytest.mark.netns
+
+
+def node_command(module: str, node: str, channel: str, hil_params: pathlib.Path) -> list[str]:
+    """``-m canfield_ros.<module> --ros-args ...`` as documented for vcan0, plus
+    ``hil_params`` (:data:`HIL_PARAMETERS`) after the package's files."""
+    args = ['-m', f'canfield_ros.{module}', '--ros-args']
+    for path in (*(CONFIG / name for name in ('geometry.yaml', 'drives.yaml', 'can_bus.yaml',
+                                              f'{node}.yaml')), hil_params):
+        args += ['--params-file', str(path)]
+    # '-p' rules are wildcard ('/**') overrides: after the files they beat can_bus.yaml,
+    # which is a wildcard section for exactly this reason.
+    args += ['-p', 'can_interface:=socketcan', '-p', f'can_channel:={channel}']
+    return args
+
+
+def to_counts(theta: float) -> int:
+    return round(theta * COUNTS_PER_RAD)
+
+
+def to_theta(counts: int) -> float:
+    return counts / COUNTS_PER_RAD
+
+
+class Profile:
+    """θ(t) = θ0 + A·(1 − cos(2π t / T)) / 2 per motor: rest to rest, smooth."""
+
+    def __init__(self, start: np.ndarray, amplitude: np.ndarray, duration: float) -> None:
+        self.start, self.amplitude, self.duration = start, amplitude, duration
+
+    def position(self, t: float) -> np.ndarray:
+        t = min(max(t, 0.0), self.duration)
+        return self.start + self.amplitude * (1 - math.cos(2 * math.pi * t / self.duration)) / 2
+
+    def velocity(self, t: float) -> np.ndarray:
+        t = min(max(t, 0.0), self.duration)
+        w = 2 * math.pi / self.duration
+        return self.amplitude * w * math.sin(w * t) / 2
+
+
+def test_bridge_and_simulator_on_vcan0(can_channel, candump_records, python_process,
+                                       stop_python_process, ros_context, tmp_path):
+    import rclpy
+    from builtin_interfaces.msg import Duration, Time
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rcl_interfaces.srv import GetParameters, SetParameters
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter, parameter_value_to_python
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    t_test = time.time()
+    marks: dict[str, float] = {}          # wall-clock (candump) times of the phases
+    hil_params = tmp_path / 'hil_timing.yaml'
+    hil_params.write_text(HIL_PARAMETERS)
+    env = {'ROS_LOG_DIR': str(tmp_path / 'ros_log'), 'RCUTILS_LOGGING_BUFFERED_STREAM': '0'}
+    logs = {module: tmp_path / f'{module}.log' for module in ('drive_sim', 'can_bridge')}
+    procs = {}
+
+    def start(module: str) -> None:
+        with open(logs[module], 'w') as out:
+            # A file, not a pipe: a full pipe would block the node.
+            procs[module] = python_process(
+                node_command(module, module, can_channel, hil_params),
+                env=env, stdout=out, stderr=subprocess.STDOUT)
+
+    # The simulator first, the bridge once the drives are on the bus: started together,
+    # both import on the guest's single CPU at once, and the bridge's first heartbeats and
+    # SYNCs come out starved.
+    start('drive_sim')
+    deadline = time.monotonic() + STARTUP_TIMEOUT
+    while not {0x701, 0x702, 0x703} <= {f.arbitration_id for f in candump_records()
+                                       if f.timestamp >= t_test}:
+        assert procs['drive_sim'].poll() is None, logs['drive_sim'].read_text()
+        assert time.monotonic() < deadline, \
+            f'no drive heartbeat on {can_channel}: {logs["drive_sim"].read_text()}'
+        time.sleep(0.1)
+    marks['sim_up'] = time.time()
+    start('can_bridge')
+
+    def output(module: str) -> str:
+        return logs[module].read_text(errors='replace')
+
+    def tails() -> str:
+        note = ''
+        if '0x8130' in output('can_bridge'):
+            note = ('\nNOTE: the drives reported EMCY 0x8130 (master heartbeat lost): the '
+                    f'guest stalled for more than {MASTER_HEARTBEAT_TIMEOUT_MS} ms, so the '
+                    'host is overloaded; the scenario cannot keep its timing there.')
+        return note + ''.join(f'\n--- {m} (exit {procs[m].poll()}) ---\n'
+                       + '\n'.join(output(m).splitlines()[-25:]) for m in procs)
+
+    reliable = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+    probe = rclpy.create_node('hil_probe', namespace='/canfield', context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(probe)
+    lock = threading.Lock()
+    states: list[tuple[float, np.ndarray]] = []   # (header stamp [s], measured θ)
+    statuses: dict[str, object] = {}
+    error_seen: dict[str, str] = {}               # status name -> first ERROR message
+
+    def on_states(msg: JointState) -> None:
+        if list(msg.name) != JOINTS:
+            return
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        with lock:
+            states.append((stamp, np.array(msg.position, dtype=float)))
+
+    def on_diagnostics(msg: DiagnosticArray) -> None:
+        with lock:
+            for status in msg.status:
+                statuses[status.name] = status
+                if status.level[0] == ERROR:
+                    error_seen.setdefault(status.name, status.message)
+
+    probe.create_subscription(JointState, 'joint_states', on_states, qos_profile_sensor_data)
+    probe.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, reliable)
+    trajectories = probe.create_publisher(JointTrajectory, 'joint_trajectory', reliable)
+    bridge_services = {name: probe.create_client(Trigger, f'can_bridge/{name}')
+                       for name in ('enable', 'recover')}
+    sim_parameters = probe.create_client(SetParameters, 'drive_sim/set_parameters')
+    get_parameters = {node: probe.create_client(GetParameters, f'{node}/get_parameters')
+                      for node in ('drive_sim', 'can_bridge')}
+
+    def spin_until(predicate, timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            dead = [m for m, p in procs.items() if p.poll() is not None]
+            if dead:
+                pytest.fail(f'{what}: {dead} exited early{tails()}')
+            if time.monotonic() > deadline:
+                pytest.fail(f'{what}: not within {timeout:g} s{tails()}')
+            executor.spin_once(timeout_sec=0.02)
+
+    def spin_for(seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.02)
+
+    def measured() -> np.ndarray:
+        with lock:
+            return states[-1][1].copy() if states else np.full(3, np.nan)
+
+    def level(motor: int) -> int | None:
+        with lock:
+            status = statuses.get(f'canfield/can_bridge: motor{motor}')
+        return None if status is None else status.level[0]
+
+    def message(motor: int) -> str:
+        with lock:
+            status = statuses.get(f'canfield/can_bridge: motor{motor}')
+        return '' if status is None else status.message
+
+    def levels() -> list[int | None]:
+        return [level(i) for i in (1, 2, 3)]
+
+    def call(client, request, what: str):
+        spin_until(client.service_is_ready, STARTUP_TIMEOUT, f'service {client.srv_name}')
+        future = client.call_async(request)
+        spin_until(future.done, 10.0, f'answer from {client.srv_name} ({what})')
+        return future.result()
+
+    def trigger(name: str) -> None:
+        response = call(bridge_services[name], Trigger.Request(), name)
+        assert response.success, f'{name}: {response.message}{tails()}'
+
+    def set_faults(**values) -> None:
+        request = SetParameters.Request()
+        # Angles first: a blockage set in the same request then uses them.
+        for name in ('blockage_angle', 'blockage'):
+            if name in values:
+                request.parameters.append(Parameter(f'fault.{name}',
+                                                    value=values[name]).to_parameter_msg())
+        results = call(sim_parameters, request, f'set {values}').results
+        assert all(r.successful for r in results), [r.reason for r in results]
+
+    def publish(points: list[tuple[float, list[float], list[float] | None]],
+                start_in: float = 0.0) -> float:
+        """Publish a trajectory; return its start (ROS/wall time, s)."""
+        msg = JointTrajectory(joint_names=JOINTS)
+        start = 0.0
+        if start_in > 0:
+            start = time.time() + start_in
+            msg.header.stamp = Time(sec=int(start), nanosec=int((start % 1) * 1e9))
+        for t, positions, velocities in points:
+            point = JointTrajectoryPoint(positions=[float(p) for p in positions],
+                                         time_from_start=Duration(
+                                             sec=int(t), nanosec=int(round((t % 1) * 1e9))))
+            if velocities is not None:
+                point.velocities = [float(v) for v in velocities]
+            msg.points.append(point)
+        trajectories.publish(msg)
+        return start if start_in > 0 else time.time()
+
+    def wait_for_bridge_subscription() -> None:
+        # Volatile topic: a trajectory published before the bridge matched it is lost.
+        spin_until(lambda: trajectories.get_subscription_count() >= 1, STARTUP_TIMEOUT,
+                   'can_bridge subscribed to joint_trajectory')
+
+    def reaches(target, atol: float = 0.002):
+        return lambda: bool(np.allclose(measured(), target, atol=atol))
+
+    home = np.array([2.0, 2.0, 2.0])          # config/drive_sim.yaml initial_angles
+    bridge_exit = sim_exit = None
+    try:
+        # ---- start-up -------------------------------------------------------------
+        spin_until(lambda: bool(np.all(np.isfinite(measured()))), STARTUP_TIMEOUT,
+                   'joint_states with all three drives from the bridge process')
+        marks['up'] = time.time()
+        np.testing.assert_allclose(measured(), home, atol=1e-4)
+        spin_until(lambda: None not in levels(), 10.0, 'per-motor /diagnostics')
+        assert all(lv != ERROR for lv in levels()), [message(i) for i in (1, 2, 3)]
+        # Both run with the bus and timing the command line and files asked for.
+        bus = {'can_interface': 'socketcan', 'can_channel': can_channel}
+        for node, wanted in (
+                ('drive_sim', {**bus, 'master_heartbeat_timeout_ms': MASTER_HEARTBEAT_TIMEOUT_MS}),
+                ('can_bridge', {**bus, 'state_change_timeout': 6.0})):
+            answer = call(get_parameters[node], GetParameters.Request(names=list(wanted)), 'get')
+            values = dict(zip(wanted, map(parameter_value_to_python, answer.values)))
+            assert values == wanted, f'{node} runs with {values}'
+        wait_for_bridge_subscription()
+
+        # ---- 1. enable, stream a trajectory, joint_states follow it in time ----------
+        trigger('enable')
+        marks['enabled'] = time.time()
+        spin_until(lambda: levels() == [OK, OK, OK], 5.0, 'all motors OK after enable')
+        profile = Profile(home, np.array([-0.4, 0.4, 0.25]), duration=3.0)
+        samples = np.arange(0.0, profile.duration + 1e-9, 0.1)
+        start = publish([(t, profile.position(t), profile.velocity(t)) for t in samples],
+                        start_in=0.5)
+        with lock:
+            first_sample = len(states)
+        spin_until(lambda: time.time() > start + profile.duration + 0.3, 10.0,
+                   'trajectory time')
+        spin_until(reaches(home), 5.0, f'back home {home} after the trajectory')
+        marks['followed'] = time.time()
+        with lock:
+            run = [(s - start, p) for s, p in states[first_sample:]]
+        check_follows(profile, run)
+        assert levels() == [OK, OK, OK], [message(i) for i in (1, 2, 3)]
+
+        # ---- 2. reported blockage of motor 2 while it moves ---------------------------
+        # Far enough that the motor is still on its way when the fault lands: the guest's
+        # simulator may run ~0.5 s ahead of the joint_states this probe has seen.
+        publish([(2.0, [2.0, 2.9, 2.0], None)])
+        spin_until(lambda: measured()[1] > 2.15, 5.0, 'motor 2 moving towards 2.9')
+        marks['blockage_reported'] = time.time()
+        set_faults(blockage_angle=[math.nan] * 3, blockage=[0, 1, 0])
+        spin_until(lambda: level(2) == ERROR, 5.0, 'motor2 ERROR after a reported blockage')
+        assert 'EMCY 0x7121' in message(2) or 'FAULT' in message(2), message(2)
+        # The guest's simulator may still be working through a backlog (~0.7 s seen) of
+        # SYNCs from before the jam: let its TPDOs catch up with the blockage.
+        spin_for(1.0)
+        blocked_at = measured()[1]
+        assert 2.15 < blocked_at < 2.85, blocked_at
+        spin_for(0.5)
+        assert abs(measured()[1] - blocked_at) < 0.002, \
+            f'motor 2 moved from {blocked_at} to {measured()[1]} while blocked'
+        assert level(1) != ERROR and level(3) != ERROR, [message(i) for i in (1, 2, 3)]
+        with lock:
+            diag_values = {kv.key: kv.value
+                           for kv in statuses['canfield/can_bridge: motor2'].values}
+        assert diag_values['last EMCY'].startswith('0x7121'), diag_values
+
+        marks['blockage_cleared'] = time.time()
+        set_faults(blockage=[0, 0, 0])
+        trigger('recover')
+        marks['recovered'] = time.time()
+        spin_until(lambda: levels() == [OK, OK, OK], 5.0, 'all OK after clear + recover')
+        publish([(1.0, list(home), None)])
+        spin_until(reaches(home), 6.0, 'home again after the recovery')
+
+        # ---- 3. silent blockage of motor 3 while it moves -----------------------------
+        publish([(2.0, [2.0, 2.0, 3.0], None)])
+        spin_until(lambda: measured()[2] > 2.15, 5.0, 'motor 3 moving towards 3.0')
+        marks['blockage_silent'] = time.time()
+        set_faults(blockage=[0, 0, 2])
+        spin_until(lambda: level(3) == ERROR, 5.0, 'motor3 ERROR after a silent blockage')
+        assert 'following error' in message(3), message(3)
+        assert level(1) != ERROR and level(2) != ERROR, [message(i) for i in (1, 2, 3)]
+        with lock:
+            assert 'canfield/can_bridge: motor3' in error_seen
+        spin_for(0.3)
+    except AssertionError as error:
+        # The nodes' own output (in a temporary folder that a UML guest does not keep).
+        raise AssertionError(f'{error}{tails()}') from None
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        probe.destroy_node()
+        # ---- 4. SIGINT: bridge first (halt, disable), then the simulator ---------------
+        marks['sigint'] = time.time()
+        bridge_exit = stop_python_process(procs['can_bridge'])
+        marks['bridge_exited'] = time.time()
+        sim_exit = stop_python_process(procs['drive_sim'])
+    for module, code in (('can_bridge', bridge_exit), ('drive_sim', sim_exit)):
+        assert code == 0, f'{module} exit code {code} after SIGINT{tails()}'
+        assert 'Traceback' not in output(module), output(module)
+    assert f"on socketcan channel '{can_channel}'" in output('drive_sim'), output('drive_sim')
+
+    # ---- 5. what the bus carried (candump -L vcan0) ---------------------------------
+    time.sleep(0.2)  # candump flushes per line; let it catch up
+    frames = [f for f in candump_records() if f.timestamp >= t_test and f.channel == can_channel]
+    check_candump(frames, marks)
+
+
+def check_follows(profile: Profile, run: list[tuple[float, np.ndarray]],
+                  max_lag: float = 2.5, max_lead: float = 0.3, tolerance: float = 0.08) -> None:
+    """``joint_states`` (time from the trajectory's start, measured θ) follow ``profile``.
+
+    - before the trajectory's ``header.stamp`` the motors stay at its start;
+    - each sample lies within ``tolerance`` rad (all three motors at once) of the planned
+      point at some time between ``max_lag`` s before and ``max_lead`` s after its stamp:
+      on the planned path, never ahead of it, and not far behind;
+    - the extremes of the path are reached, within ``tolerance``, in the same window
+      around the time the plan reaches them.
+
+    On an idle host the lag is the drive model's 20 ms plus a SYNC or two. In the UML
+    guest the two nodes alone want more than its one CPU (each ~15 % of a host core,
+    syscalls ~3.5x dearer there): the bridge skips up to two thirds of its SYNC cycles,
+    and since its setpoint moves at most one velocity- and acceleration-limited step per
+    cycle sent, the stream falls behind the plan (by up to ~1.3 s seen); the simulator
+    answers SYNCs in bursts up to ~0.7 s late. Hence the wide window behind the plan.
+    """
+    taus = np.arange(-max_lag, profile.duration + max_lead, 0.005)
+    planned = np.array([profile.position(tau) for tau in taus])
+    before = [p for t, p in run if t < 0.0]
+    during = [(t, p) for t, p in run if 0.0 <= t <= profile.duration + max_lag]
+    assert len(during) >= 20, f'only {len(during)} joint_states during the trajectory'
+    for p in before:
+        np.testing.assert_allclose(p, profile.start, atol=0.005,
+                                   err_msg="moved before the trajectory's start stamp")
+    for t, p in during:
+        window = (taus >= t - max_lag) & (taus <= t + max_lead)
+        distance = np.abs(planned[window] - p).max(axis=1).min()
+        assert distance < tolerance, (
+            f'at t = {t:.2f} s measured {p} is {distance:.3f} rad from the planned path '
+            f'between {max_lag} s before and {max_lead} s after '
+            f'(planned at t: {profile.position(t)})')
+    times = np.array([t for t, _ in during])
+    positions = np.array([p for _, p in during])
+    extreme = profile.start + profile.amplitude    # the plan is there at duration / 2
+    k = np.argmax(positions * np.sign(profile.amplitude), axis=0)
+    reached = positions[k, range(3)]
+    np.testing.assert_allclose(reached, extreme, atol=tolerance,
+                               err_msg='the extremes of the trajectory were not reached')
+    lag = times[k] - profile.duration / 2
+    assert np.all((lag >= -max_lead) & (lag <= max_lag)), (
+        f'extremes reached at t = {times[k]} s, planned at {profile.duration / 2} s')
+
+
+def check_candump(frames, marks: dict[str, float]) -> None:
+    """Protocol checks on the frames of the run (see the module docstring, step 5)."""
+    def of(cob_id: int, after: float = -math.inf, before: float = math.inf):
+        return [f for f in frames if f.arbitration_id == cob_id and after <= f.timestamp < before]
+
+    assert frames, 'the candump log has no frame of this test'
+    # SYNC: 0x080, no counter, every sync_period while the bridge runs.
+    syncs = of(0x080, marks['up'], marks['sigint'])
+    assert all(f.data == b'' for f in syncs), {f.data for f in syncs}
+    span = syncs[-1].timestamp - syncs[0].timestamp
+    gaps = np.diff([f.timestamp for f in syncs])
+    # The SYNC thread keeps a 10 ms grid and skips the cycles it misses (a starved single
+    # CPU misses many): most gaps are one period, and no burst makes them shorter.
+    p25, median = np.percentile(gaps, [25, 50])
+    assert 0.008 <= p25 <= 0.012, (
+        f'SYNC gaps p25 {p25 * 1e3:.1f} ms (median {median * 1e3:.1f} ms): not a 10 ms grid')
+    assert np.percentile(gaps, 5) >= 0.004, \
+        f'SYNC bursts: 5 % of the gaps below {np.percentile(gaps, 5) * 1e3:.1f} ms'
+    assert len(syncs) >= 0.3 * span / SYNC_PERIOD, \
+        f'{len(syncs)} SYNC in {span:.1f} s (expected ~{span / SYNC_PERIOD:.0f})'
+
+    for node in NODE_IDS:
+        # RPDO1 0x200+n: controlword u16, target position i32 -- 6 bytes.
+        rpdo = of(0x200 + node, marks['up'], marks['sigint'])
+        assert rpdo and all(len(f.data) == 6 for f in rpdo), f'RPDO1 0x{0x200 + node:03X}'
+        words = [struct.unpack('<Hi', f.data) for f in rpdo]
+        enabled = [target for word, target in words if word == 0x000F]
+        assert enabled, f'node {node}: no RPDO1 with controlword 0x000F (enable operation)'
+        # TPDO1 0x180+n: statusword u16, position actual i32; TPDO2 0x280+n: velocity
+        # actual i32, torque actual i16 -- 6 bytes each, one per SYNC.
+        tpdo1 = of(0x180 + node, marks['up'], marks['sigint'])
+        tpdo2 = of(0x280 + node, marks['up'], marks['sigint'])
+        for name, pdos in (('TPDO1', tpdo1), ('TPDO2', tpdo2)):
+            assert len(pdos) >= 0.5 * len(syncs), \
+                f'node {node}: {len(pdos)} {name} for {len(syncs)} SYNC'
+            assert all(len(f.data) == 6 for f in pdos), f'node {node}: {name} length'
+        status_position = [struct.unpack('<Hi', f.data) for f in tpdo1]
+        assert any(sw & 0x6F == 0x27 for sw, _ in status_position), \
+            f'node {node}: no TPDO1 statusword in OPERATION ENABLED'
+        # Heartbeat 0x700+n: one byte, 0x05 operational once started.
+        beats = of(0x700 + node)
+        assert beats and all(len(f.data) == 1 for f in beats)
+        assert b'\x05' in {f.data for f in beats}, f'node {node}: never operational'
+
+    # The first trajectory, seen in the bytes: targets and measured positions of motor 1
+    # and 2 swing by ~0.4 rad, and the streamed setpoint never jumps.
+    follow = (marks['enabled'], marks['followed'])
+    for node, sign in ((1, -1), (2, +1)):
+        targets = [struct.unpack('<Hi', f.data)[1] for f in of(0x200 + node, *follow)]
+        actual = [struct.unpack('<Hi', f.data)[1] for f in of(0x180 + node, *follow)]
+        for name, values in (('target', targets), ('position actual', actual)):
+            swing = sign * (to_theta(max(values) if sign > 0 else min(values)) - 2.0)
+            assert swing > 0.35, f'node {node}: {name} swings only {swing:.3f} rad'
+        steps = np.abs(np.diff(targets))
+        assert steps.max() <= MAX_VELOCITY * 2 * SYNC_PERIOD * COUNTS_PER_RAD, \
+            f'node {node}: setpoint jump of {to_theta(steps.max()):.4f} rad in one RPDO1'
+        first = [struct.unpack('<Hi', f.data) for f in of(0x200 + node, *follow)][0]
+        assert abs(first[1] - to_counts(2.0)) <= 2, f'node {node}: first target {first}'
+
+    # Velocity and torque rise while moving (TPDO2), torque saturates when blocked.
+    velocities = [struct.unpack('<ih', f.data)[0] for f in of(0x281, *follow)]
+    assert max(abs(v) for v in velocities) > 0.3 * COUNTS_PER_RAD, 'TPDO2 velocity stays ~0'
+    blocked_torque = [struct.unpack('<ih', f.data)[1]
+                      for f in of(0x283, marks['blockage_silent'] + 0.3, marks['sigint'])]
+    assert blocked_torque and max(abs(t) for t in blocked_torque) >= 1000, \
+        f'motor 3 torque while silently blocked: {blocked_torque[-5:]}'
+
+    # Master heartbeat 0x77F (node 127), operational, about every 100 ms.
+    master = of(0x700 + MASTER_NODE_ID, marks['up'], marks['sigint'])
+    assert master and {f.data for f in master} == {b'\x05'}, {f.data for f in master}
+    master_gaps = np.diff([f.timestamp for f in master])
+    assert 0.08 <= statistics.median(master_gaps) <= 0.2, statistics.median(master_gaps)
+
+    # Reported blockage: EMCY 0x082, error code 0x7121 (LE "21 71"), 8 bytes.
+    emcy2 = of(0x082, marks['blockage_reported'], marks['recovered'])
+    assert any(len(f.data) == 8 and f.data[:2] == b'\x21\x71' for f in emcy2), \
+        f'no EMCY 0x7121 from node 2: {[f.data.hex() for f in emcy2]}'
+    faulted = [sw for sw, _ in (struct.unpack('<Hi', f.data) for f in
+                                of(0x182, marks['blockage_reported'], marks['recovered']))]
+    assert any(sw & 0x4F == 0x08 for sw in faulted), 'node 2 TPDO1 never showed FAULT'
+    # Jammed before it reported: from the EMCY on, position actual does not change.
+    emcy_time = next(f.timestamp for f in emcy2 if f.data[:2] == b'\x21\x71')
+    frozen = {struct.unpack('<Hi', f.data)[1]
+              for f in of(0x182, emcy_time, marks['blockage_cleared'])}
+    assert len(frozen) == 1, f'node 2 moved while blocked: {sorted(frozen)[:5]}...'
+    # Silent blockage: no EMCY from node 3 at all, the drive stays OPERATION ENABLED.
+    assert not of(0x083, marks['blockage_silent']), 'silent blockage sent an EMCY'
+    silent = [struct.unpack('<Hi', f.data)[0] for f in
+              of(0x183, marks['blockage_silent'], marks['sigint'])]
+    assert silent and all(sw & 0x6F == 0x27 for sw in silent), \
+        f'node 3 left OPERATION ENABLED: {sorted({hex(s) for s in silent})}'
+
+    # Shutdown: after SIGINT the bridge halts (controlword bit 8) then disables voltage
+    # (0x0000) on every drive, then SYNC and the master heartbeat stop.
+    for node in NODE_IDS:
+        words = [struct.unpack('<Hi', f.data)[0] for f in of(0x200 + node, marks['sigint'])]
+        assert any(w & 0x0100 for w in words), f'node {node}: no halt after SIGINT {words[-5:]}'
+        halt_index = next(k for k, w in enumerate(words) if w & 0x0100)
+        assert 0x0000 in words[halt_index:], f'node {node}: not disabled after the halt'
+    assert not of(0x080, marks['bridge_exited']), 'SYNC after the bridge exited'
+    assert not of(0x77F, marks['bridge_exited']), 'master heartbeat after the bridge exited'
