@@ -18,7 +18,9 @@ from typing import Any, Callable, Protocol, Sequence
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
+from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.node import Node
+from rclpy.parameter import Parameter, parameter_value_to_python
 from sensor_msgs.msg import JointState, PointCloud2
 from std_srvs.srv import Trigger
 
@@ -30,6 +32,7 @@ from canfield_ros.drive_sim import DriveSimulator
 __all__ = [
     "FaultInjector",
     "SimulatorInjector",
+    "ParameterInjector",
     "ScenarioOptions",
     "ScenarioReport",
     "ScenarioClient",
@@ -476,11 +479,6 @@ def run_failure_scenario(
 # ======================================================================================
 # Fault injection into a drive simulator in another process (through its parameters)
 # ======================================================================================
-from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
-from rclpy.parameter import Parameter, parameter_value_to_python  # noqa: E402
-
-__all__.append("ParameterInjector")
-
 
 class ParameterInjector:
     """:class:`FaultInjector` over a ``drive_sim`` node in another process.
