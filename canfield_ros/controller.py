@@ -65,6 +65,7 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from canfield_ros.runner import run_node
+from canfield_ros.parameters import GEOMETRY_PARAMETERS
 from canfield_ros.qos import COMMAND_QOS, FEEDBACK_QOS, LATCHED_QOS, MARKER_QOS, TRAJECTORY_QOS
 from canfield_ros.kinematics import (
     Geometry,
@@ -101,12 +102,7 @@ __all__ = [
 
 #: Parameter defaults; equal to config/geometry.yaml and config/controller.yaml.
 DEFAULT_PARAMETERS: dict[str, Any] = {
-    "geometry.b": 0.08,
-    "geometry.l": 0.12,
-    "motor_limits.lower": [0.35, 0.35, 0.35],
-    "motor_limits.upper": [3.05, 3.05, 3.05],
-    "plunge_limits.lower": 0.036,
-    "plunge_limits.upper": 0.12,
+    **GEOMETRY_PARAMETERS,
     "max_tilt": 1.2,
     "min_reach_margin": 0.05,
     "max_condition_number": 20.0,

@@ -68,7 +68,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker
 
 from canfield_ros.runner import run_node
-from canfield_ros.parameters import parameter_descriptor
+from canfield_ros.parameters import GEOMETRY_PARAMETERS, parameter_descriptor
 from canfield_ros.qos import DIAGNOSTICS_QOS, FEEDBACK_QOS, LATCHED_QOS
 from canfield_ros.config import geometry_from_parameters, limits_from_parameters
 from canfield_ros.stall_detector import (MOTOR_COUNT, FeedbackSample, Stall, StallDetector,
@@ -100,12 +100,7 @@ DEFAULT_PARAMETERS: dict[str, Any] = {
     'workspace_tilt_samples': 45,
     'workspace_azimuth_samples': 180,
     'diagnostics_period': 1.0,
-    'geometry.b': 0.08,
-    'geometry.l': 0.12,
-    'motor_limits.lower': [0.35, 0.35, 0.35],
-    'motor_limits.upper': [3.05, 3.05, 3.05],
-    'plunge_limits.lower': 0.036,
-    'plunge_limits.upper': 0.12,
+    **GEOMETRY_PARAMETERS,
 }
 
 _THRESHOLD_DESCRIPTIONS = {

@@ -2,9 +2,21 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
-__all__ = ["parameter_descriptor"]
+__all__ = ["GEOMETRY_PARAMETERS", "parameter_descriptor"]
+
+#: Geometry and limits every node declares, with the defaults of config/geometry.yaml.
+GEOMETRY_PARAMETERS: dict[str, Any] = {
+    "geometry.b": 0.08,
+    "geometry.l": 0.12,
+    "motor_limits.lower": [0.35, 0.35, 0.35],
+    "motor_limits.upper": [3.05, 3.05, 3.05],
+    "plunge_limits.lower": 0.036,
+    "plunge_limits.upper": 0.12,
+}
 
 
 def parameter_descriptor(

@@ -46,3 +46,10 @@ def test_bus_parameters_live_only_in_the_shared_wildcard_file():
 def test_shipped_geometry_loads():
     geometry, limits = load_geometry_and_limits()
     assert limits.plunge_upper <= geometry.l
+
+
+def test_shared_geometry_defaults_equal_the_file():
+    pytest.importorskip("rclpy")
+    from canfield_ros.parameters import GEOMETRY_PARAMETERS
+
+    assert load_parameters(CONFIG / "geometry.yaml") == GEOMETRY_PARAMETERS
