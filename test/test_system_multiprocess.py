@@ -598,6 +598,9 @@ def test_restarted_fault_monitor_republishes_fault_and_workspace(nodes, spinner,
              'the first monitor to detect the stall', nodes)
     _, motor, stuck_angle = fault_of(probe.latest('fault'))
     assert motor == '3' and abs(stuck_angle - jam) <= FEW_COUNTS
+    # The monitor publishes the fault first and the reduced cloud right after it.
+    wait_for(lambda: probe.latest('workspace').width != nominal_width, 3.0,
+             'the reduced workspace', nodes)
     reduced = probe.latest('workspace')
     assert 0 < reduced.width < nominal_width
 
