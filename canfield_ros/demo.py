@@ -50,6 +50,11 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _write_json(path: str, data: dict) -> None:
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps(data, indent=2))
+
+
 def _paper(args: argparse.Namespace) -> int:
     geometry, limits = load_geometry_and_limits(args.config)
     motor = args.motor if args.motor is not None else 1
@@ -62,8 +67,7 @@ def _paper(args: argparse.Namespace) -> int:
             "reduced": result.rows(),
             "figures": [str(path) for path in result.figures],
         }
-        Path(args.report).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.report).write_text(json.dumps(report, indent=2))
+        _write_json(args.report, report)
     return 0
 
 
@@ -112,8 +116,7 @@ def _system(args: argparse.Namespace) -> int:
         if args.report:
             data = report.as_dict()
             data["figures"] = [str(path) for path in figures]
-            Path(args.report).parent.mkdir(parents=True, exist_ok=True)
-            Path(args.report).write_text(json.dumps(data, indent=2))
+            _write_json(args.report, data)
         return 0
     except RuntimeError as error:
         sys.stderr.write(f"canfield-demo: scenario failed: {error}\n")

@@ -25,6 +25,15 @@ def _pyplot():
     return plt
 
 
+def _save(figure, path: str | Path, dpi: int) -> Path:
+    """Write ``figure`` as PNG to ``path`` (creating its folder) and free it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=dpi)
+    _pyplot().close(figure)
+    return path
+
+
 def _draw_joint(axes, geometry: Geometry, base_angles: Sequence[float]) -> None:
     fk = forward_kinematics(geometry, np.asarray(base_angles, dtype=float))
     if not bool(fk.valid):
@@ -100,11 +109,7 @@ def plot_reduced_workspace(
     polar.set_title("pointing directions (radius = tilt, deg)", fontsize=9)
     polar.legend(loc="lower left", fontsize=7, markerscale=8)
     figure.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
-    return path
+    return _save(figure, path, 110)
 
 
 def plot_workspace_panels(
@@ -132,11 +137,7 @@ def plot_workspace_panels(
         fontsize=10,
     )
     figure.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=100)
-    plt.close(figure)
-    return path
+    return _save(figure, path, 100)
 
 
 def plot_pointing_timeline(
@@ -158,6 +159,8 @@ def plot_pointing_timeline(
     timeline : dict
         ``onset`` and ``detected`` times, same clock as the logs (s).
     """
+    from canfield_ros.ros_conversions import vector_from_diagnostic_value  # ROS-side only
+
     plt = _pyplot()
     log = np.asarray(pointing_log, dtype=float).reshape(-1, 4)
     figure, axes = plt.subplots(3, 1, figsize=(10, 6.5), sharex=True)
@@ -167,7 +170,7 @@ def plot_pointing_timeline(
         values = {item.key: item.value for item in status.values}
         if values.get("result") == "accepted" and "target_pointing" in values:
             try:
-                target = [float(v) for v in values["target_pointing"].strip("[]").split(",")]
+                target = vector_from_diagnostic_value(values["target_pointing"])
             except ValueError:
                 continue
             commanded_t.append(stamp)
@@ -194,8 +197,4 @@ def plot_pointing_timeline(
     figure.suptitle("Commanded against achieved pointing; a motor jams at the red line, "
                     "degraded mode from the black line", fontsize=10)
     figure.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=100)
-    plt.close(figure)
-    return path
+    return _save(figure, path, 100)

@@ -318,6 +318,17 @@ def diagnostic_values(values: Mapping[str, object]) -> list[KeyValue]:
     return pairs
 
 
+def vector_from_diagnostic_value(text: str) -> list[float]:
+    """The floats of an array value written by :func:`diagnostic_values` (``[a, b, c]``).
+
+    Raises
+    ------
+    ValueError
+        If ``text`` is not such a list of numbers.
+    """
+    return [float(v) for v in text.strip().strip("[]").split(",")]
+
+
 def diagnostic_status(
     name: str, level: int, message: str, values: Mapping[str, object], hardware_id: str = ""
 ) -> DiagnosticStatus:

@@ -27,6 +27,7 @@ from std_srvs.srv import Trigger
 from canfield_ros import kinematics as kin
 from canfield_ros.config import load_geometry_and_limits
 from canfield_ros.qos import COMMAND_QOS, FEEDBACK_QOS, LATCHED_QOS
+from canfield_ros.ros_conversions import vector_from_diagnostic_value
 from canfield_ros.drive_sim import DriveSimulator
 
 __all__ = [
@@ -103,6 +104,7 @@ class ScenarioClient(Node):
         self.create_subscription(DiagnosticStatus, "fault", self._on_fault, LATCHED_QOS)
         self.create_subscription(PointCloud2, "workspace", self._on_workspace, LATCHED_QOS)
         self._trigger_clients: dict[str, Any] = {}
+        self._status_mark = 0  # index in statuses from which the next answer counts
 
     # ------------------------------------------------------------------ recording
     def _on_pointing(self, message: JointState) -> None:
@@ -158,10 +160,8 @@ class ScenarioClient(Node):
                  "pointing": ["tilt", "azimuth", "plunge"]}[scheme]
         message = JointState(name=names, position=[float(v) for v in values])
         message.header.stamp = self.get_clock().now().to_msg()
-        with self._lock:
-            count = len(self.statuses)
+        self._mark_status()
         self._command_publishers[scheme].publish(message)
-        self._status_mark = count
         return time.monotonic()
 
     def command_direction(self, vector: Sequence[float], frame_id: str = "canfield_base") -> float:
@@ -169,10 +169,14 @@ class ScenarioClient(Node):
         message.header.frame_id = frame_id
         message.header.stamp = self.get_clock().now().to_msg()
         message.vector.x, message.vector.y, message.vector.z = (float(v) for v in vector)
-        with self._lock:
-            self._status_mark = len(self.statuses)
+        self._mark_status()
         self._direction.publish(message)
         return time.monotonic()
+
+    def _mark_status(self) -> None:
+        """Statuses from now on answer the command about to be sent."""
+        with self._lock:
+            self._status_mark = len(self.statuses)
 
     def wait_for(self, predicate: Callable[[], bool], timeout: float, what: str) -> None:
         deadline = time.monotonic() + timeout
@@ -184,7 +188,7 @@ class ScenarioClient(Node):
 
     def wait_status(self, timeout: float = 5.0) -> dict[str, str]:
         """The controller's answer to the last command: accepted or rejected."""
-        mark = getattr(self, "_status_mark", 0)
+        mark = self._status_mark
 
         def answered() -> bool:
             with self._lock:
@@ -201,6 +205,13 @@ class ScenarioClient(Node):
                     values["message"] = status.message
                     return values
         raise RuntimeError("no status")  # unreachable: answered() was true
+
+    def settle(self, status: dict[str, str]) -> tuple[float, float, float]:
+        """Wait out an accepted motion and the joint coming to rest; the pointing then."""
+        time.sleep(float(status.get("duration", "1.0")))
+        self.wait_still()
+        time.sleep(0.1)  # a few state samples at rest
+        return self.latest_pointing()
 
     def wait_still(self, timeout: float = 10.0, window: float = 0.3, tolerance: float = 1e-7) -> None:
         """Wait until the measured base angles stop changing."""
@@ -282,12 +293,8 @@ def _point_and_measure(client: ScenarioClient, send: Callable[[], float], what: 
     status = client.wait_status()
     if status.get("result") != "accepted":
         raise RuntimeError(f"{what} was rejected: {status.get('reason')}")
-    duration = float(status.get("duration", "1.0"))
-    time.sleep(duration)
-    client.wait_still()
-    time.sleep(0.1)  # a few state samples at rest
-    target = [float(v) for v in status["target_pointing"].strip("[]").split(",")]
-    measured = client.latest_pointing()
+    measured = client.settle(status)
+    target = vector_from_diagnostic_value(status["target_pointing"])
     error = _angle_between(target, measured)
     log(f"{what}: target tilt {target[0]:.4f} az {target[1]:.4f} p {target[2]:.4f}; "
         f"pointing error at rest {error:.2e} rad")
@@ -432,10 +439,7 @@ def run_failure_scenario(
             note(f"degraded target tilt {target[0]:.3f} az {target[1]:.3f}: rejected "
                  f"({status.get('reason')})")
             continue
-        time.sleep(float(status.get("duration", "1.0")))
-        client.wait_still()
-        time.sleep(0.1)
-        achieved = list(client.latest_pointing())
+        achieved = list(client.settle(status))
         error = _angle_between(target, achieved)
         projected = float(status.get("pointing_error", "0")) > 0.0
         joints = client.latest_joints()
