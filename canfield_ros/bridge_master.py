@@ -38,6 +38,7 @@ import enum
 import errno
 import logging
 import math
+import os
 import sys
 import threading
 import time
@@ -461,8 +462,14 @@ class BridgeMaster:
         First and largest wait (s) between attempts to reopen a lost bus.
     switch_interval : float or None
         :meth:`start` lowers the interpreter's thread switch interval
-        (:func:`sys.setswitchinterval`, process-wide) to at most this many seconds, so that
-        the SYNC thread gets the GIL on time; None leaves it alone.
+        (:func:`sys.setswitchinterval`, process-wide) to at most this many seconds, and to
+        at most a tenth of ``sync_period``, so that the SYNC thread gets the GIL on time;
+        None leaves it alone.
+    sync_priority : int
+        0: the SYNC thread runs with the process's normal scheduling. 1..99: it asks for
+        ``SCHED_FIFO`` at this priority (Linux; needs ``CAP_SYS_NICE`` or an ``rtprio``
+        limit, e.g. in /etc/security/limits.conf). Refused, it goes on with normal
+        scheduling and logs a warning; :attr:`sync_scheduling` says which it got.
     """
 
     def __init__(self, *, interface: str, channel: str, bitrate: int,
@@ -471,7 +478,7 @@ class BridgeMaster:
                  following_error_fault: float = 0.5, logger: Any = None,
                  bus_factory: Callable[[str, str, int], can.BusABC] = open_bus,
                  reopen_backoff: tuple[float, float] = (0.1, 5.0),
-                 switch_interval: float | None = 0.0005) -> None:
+                 switch_interval: float | None = 0.0005, sync_priority: int = 0) -> None:
         if len(drives) != NUM_MOTORS:
             raise ValueError(f'drives must list {NUM_MOTORS} drives, got {len(drives)}')
         node_ids = [d.node_id for d in drives]
@@ -483,6 +490,9 @@ class BridgeMaster:
                              f'({node_ids})')
         if not (isinstance(sync_period, (int, float)) and 0.0005 <= sync_period <= 0.1):
             raise ValueError(f'sync_period = {sync_period!r} s is outside [0.0005, 0.1]')
+        if not (isinstance(sync_priority, int) and 0 <= sync_priority <= 99):
+            raise ValueError(f'sync_priority = {sync_priority!r} must be an integer in 0..99 '
+                             '(0 = normal scheduling, 1..99 = SCHED_FIFO priority)')
         if not (isinstance(bitrate, int) and bitrate > 0):
             raise ValueError(f'can_bitrate = {bitrate!r} must be a positive integer (bit/s)')
         self.interface = interface
@@ -498,6 +508,8 @@ class BridgeMaster:
         self._bus_factory = bus_factory
         self._backoff_first, self._backoff_max = reopen_backoff
         self._switch_interval = switch_interval
+        self.sync_priority = sync_priority
+        self._sync_scheduling = 'not started'
 
         self._lock = threading.RLock()
         self._drives = [_Drive(i, d) for i, d in enumerate(drives)]
@@ -559,11 +571,13 @@ class BridgeMaster:
         """
         if self._thread is not None:
             raise RuntimeError('BridgeMaster already started')
-        if self._switch_interval is not None and sys.getswitchinterval() > self._switch_interval:
+        if self._switch_interval is not None:
             # With CPython's default 5 ms switch interval, other busy threads of the
             # process (executors, a simulator, the receive thread) can keep the GIL from
             # the SYNC thread for several periods; a shorter interval bounds that wait.
-            sys.setswitchinterval(self._switch_interval)
+            interval = min(self._switch_interval, self.sync_period / 10.0)
+            if sys.getswitchinterval() > interval:
+                sys.setswitchinterval(interval)
         self._running = True
         self._stopped.clear()
         self._try_open_bus()
@@ -877,8 +891,12 @@ class BridgeMaster:
         if self._halt:
             raise ValueError('halted: call the enable service to resume')
 
-    def submit_target(self, positions: Sequence[float]) -> np.ndarray:
+    def submit_target(self, positions: Sequence[float], received_at: float | None = None
+                      ) -> np.ndarray:
         """Move to one setpoint (θ1, θ2, θ3 in rad) under the limits, and hold it.
+
+        ``received_at`` (:func:`time.monotonic` time the command reached the process; None =
+        now) starts the command -> RPDO latency of :meth:`command_latencies`.
 
         Returns
         -------
@@ -890,7 +908,7 @@ class BridgeMaster:
         ValueError
             Rejected (the reason is in the message); the previous goal stays.
         """
-        received = time.monotonic()
+        received = time.monotonic() if received_at is None else min(received_at, time.monotonic())
         try:
             with self._lock:
                 self._check_accepting()
@@ -902,7 +920,8 @@ class BridgeMaster:
             raise
 
     def submit_trajectory(self, times: Sequence[float], positions: Any,
-                          velocities: Any | None, start_time: float | None = None) -> Trajectory:
+                          velocities: Any | None, start_time: float | None = None,
+                          received_at: float | None = None) -> Trajectory:
         """Stream a trajectory (stream order θ1..θ3) starting at ``start_time``.
 
         Parameters
@@ -915,6 +934,9 @@ class BridgeMaster:
             rad/s; None for linear interpolation.
         start_time : float or None
             :func:`time.monotonic` time of ``times`` = 0; None = now.
+        received_at : float or None
+            :func:`time.monotonic` time the command reached the process (None = now); the
+            start of the command -> RPDO latency of :meth:`command_latencies`.
 
         Returns
         -------
@@ -934,7 +956,8 @@ class BridgeMaster:
                 trajectory = make_trajectory(start, times, positions, velocities,
                                              self._stream.limits)
                 streamed = self._stream.set_trajectory(trajectory, received)
-                self._pending_command_time = received
+                self._pending_command_time = (received if received_at is None
+                                              else min(received_at, received))
             return streamed
         except ValueError:
             self._rejected_commands += 1
@@ -1101,8 +1124,33 @@ class BridgeMaster:
             self._command_latencies.clear()
             self._missed = 0
 
+    @property
+    def sync_scheduling(self) -> str:
+        """How the SYNC thread is scheduled, e.g. ``SCHED_FIFO priority 50`` or
+        ``normal (SCHED_FIFO 50 refused: ...)``."""
+        return self._sync_scheduling
+
     # ================================================================== SYNC thread
+    def _apply_sync_priority(self) -> None:
+        """Ask for SCHED_FIFO for the calling (SYNC) thread when configured."""
+        if self.sync_priority == 0:
+            self._sync_scheduling = 'normal'
+            return
+        try:
+            # pid 0 is the calling thread on Linux: only the SYNC thread changes.
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.sync_priority))
+        except (AttributeError, OSError) as error:  # AttributeError: not Linux
+            reason = error.strerror if isinstance(error, OSError) and error.strerror else str(error)
+            self._sync_scheduling = f'normal (SCHED_FIFO {self.sync_priority} refused: {reason})'
+            self._logger.warning(
+                f'SYNC thread: SCHED_FIFO priority {self.sync_priority} refused ({reason}); '
+                'running with normal scheduling (grant CAP_SYS_NICE or an rtprio limit, '
+                'or set sync_thread_priority to 0)')
+            return
+        self._sync_scheduling = f'SCHED_FIFO priority {self.sync_priority}'
+
     def _sync_loop(self) -> None:
+        self._apply_sync_priority()
         period = self.sync_period
         clock = time.monotonic
         # The cycle is computed just before its deadline, so that SYNC and the RPDOs go

@@ -54,7 +54,8 @@ limits of config/geometry.yaml; read-only ones cannot change at run time):
 
 - bus, read-only: ``can_interface`` (socketcan | virtual | udp_multicast),
   ``can_channel``, ``can_bitrate`` (bit/s), ``sync_period`` (s, 0.0005..0.1),
-  ``master_node_id``;
+  ``sync_thread_priority`` (0 = normal scheduling, 1..99 = SCHED_FIFO for the SYNC
+  thread; refused by the OS, the bridge warns and runs normally), ``master_node_id``;
 - drives (config/drives.yaml), read-only: ``node_ids``, ``joint_names``,
   ``counts_per_rev``, ``gear_ratio``, ``direction``, ``zero_offset``; live:
   ``rated_torque`` (N·m per motor), ``master_heartbeat_period_ms``;
@@ -84,7 +85,7 @@ import math
 import threading
 import time
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -104,6 +105,7 @@ from canfield_ros.parameters import parameter_descriptor
 from canfield_ros.qos import DIAGNOSTICS_QOS, FEEDBACK_QOS, TRAJECTORY_QOS
 from canfield_ros.bridge_master import (BAD_FRAME_KINDS, BridgeMaster, BusSnapshot, BusState,
                                         DriveConfig, DriveSnapshot)
+from canfield_ros.ros_conversions import received_time_ns
 from canfield_ros.setpoint_stream import JOINT_NAMES, MotionLimits
 
 __all__ = ['CanBridgeNode', 'main', 'DEFAULT_PARAMETERS', 'diagnostic_level_for_drive']
@@ -115,6 +117,7 @@ DEFAULT_PARAMETERS: dict[str, Any] = {
     'can_channel': 'canfield',
     'can_bitrate': 1_000_000,
     'sync_period': 0.01,
+    'sync_thread_priority': 0,
     'heartbeat_timeout': 0.35,
     'heartbeat_fault_timeout': 1.0,
     'motor_limits.lower': [0.35, 0.35, 0.35],
@@ -151,6 +154,10 @@ _DESCRIPTORS: dict[str, ParameterDescriptor] = {
                                integer_range=(10_000, 1_000_000)),
     'sync_period': parameter_descriptor('SYNC period = setpoint streaming period [s]', read_only=True,
                                float_range=(0.0005, 0.1)),
+    'sync_thread_priority': parameter_descriptor(
+        'SYNC thread scheduling: 0 = normal, 1..99 = SCHED_FIFO at this priority (needs '
+        'CAP_SYS_NICE or an rtprio limit; refused, the bridge warns and runs normally)',
+        read_only=True, integer_range=(0, 99)),
     'heartbeat_timeout': parameter_descriptor('Drive heartbeat age beyond which its diagnostics '
                                      'are STALE [s]', float_range=(0.01, 60.0)),
     'heartbeat_fault_timeout': parameter_descriptor('Drive heartbeat age beyond which its '
@@ -342,6 +349,7 @@ class CanBridgeNode(Node):
             master_node_id=values['master_node_id'],
             master_heartbeat_period=values['master_heartbeat_period_ms'] / 1000.0,
             following_error_fault=values['following_error_fault'],
+            sync_priority=values['sync_thread_priority'],
             logger=self.get_logger(), **master_kwargs)
 
         self._last_bad_total = 0
@@ -433,7 +441,18 @@ class CanBridgeNode(Node):
             raise ValueError(f'joint names {names} must be {self._joint_names} in any order')
         return np.array([names.index(n) for n in self._joint_names], dtype=np.intp)
 
-    def _on_joint_command(self, msg: JointState) -> None:
+    @staticmethod
+    def _received_at(info: Mapping[str, Any] | None) -> float | None:
+        """:func:`time.monotonic` time the middleware received a message, if it says."""
+        stamp = received_time_ns(info)
+        if stamp is None:
+            return None
+        return time.monotonic() - max(0.0, (time.time_ns() - stamp) * 1e-9)
+
+    # Two-argument callbacks: rclpy passes the message info (reception time) as well, so
+    # the command -> RPDO latency includes the wait for the executor.
+    def _on_joint_command(self, msg: JointState, info: Mapping[str, Any] | None) -> None:
+        received_at = self._received_at(info)
         try:
             positions = np.asarray(msg.position, dtype=np.float64)
             if positions.shape != (3,):
@@ -445,11 +464,12 @@ class CanBridgeNode(Node):
             self._reject('joint_command', str(error))
             return
         try:
-            self.master.submit_target(positions)
+            self.master.submit_target(positions, received_at)
         except ValueError as error:  # counted by the master
             self._reject('joint_command', str(error))
 
-    def _on_trajectory(self, msg: JointTrajectory) -> None:
+    def _on_trajectory(self, msg: JointTrajectory, info: Mapping[str, Any] | None) -> None:
+        received_at = self._received_at(info)
         try:
             order = self._order(msg.joint_names)
             if not msg.points:
@@ -480,7 +500,7 @@ class CanBridgeNode(Node):
             self._reject('joint_trajectory', str(error))
             return
         try:
-            self.master.submit_trajectory(times, positions, velocities, start)
+            self.master.submit_trajectory(times, positions, velocities, start, received_at)
         except ValueError as error:
             self._reject('joint_trajectory', str(error))
 
@@ -641,6 +661,7 @@ class CanBridgeNode(Node):
             ('state', bus.state.value), ('interface', bus.interface), ('channel', bus.channel),
             ('bitrate (bit/s)', str(self._values['can_bitrate'])),
             ('SYNC period (s)', f'{self._values["sync_period"]:g}'),
+            ('SYNC thread scheduling', self.master.sync_scheduling),
             ('SYNC cycles', str(bus.sync_cycles)), ('missed SYNCs', str(bus.missed_syncs)),
             ('frames rx', str(bus.frames_rx)), ('frames tx', str(bus.frames_tx)),
             ('mean bus load (worst-case bits)', f'{100.0 * load:.1f} %'),

@@ -32,7 +32,8 @@ Published
     kinematics (``state/tpp`` is NaN where phi is undefined).
 ``status`` (diagnostic_msgs/DiagnosticStatus, transient local)
     Mode, last command, accepted or rejected with the reason, reach margin, condition
-    number, pointing error in degraded mode.
+    number, pointing error in degraded mode, and ``command_latency_ms``: the command's
+    reception by the middleware to its trajectory published.
 ``markers`` (visualization_msgs/MarkerArray)
     Plates, links, joints and the pointing arrow for RViz.
 
@@ -44,7 +45,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -91,6 +92,7 @@ from canfield_ros.ros_conversions import (
     joint_trajectory_message,
     mechanism_markers,
     pose_stamped_message,
+    received_time_ns,
     values_from_joint_state,
 )
 
@@ -378,8 +380,14 @@ class ControllerNode(Node):
         self._publish_status(DiagnosticStatus.WARN, f"rejected {scheme}: {reason}")
         self.get_logger().warning(f"rejected {scheme} {command}: {reason}", throttle_duration_sec=1.0)
 
-    def _execute(self, scheme: str, command: str, plan_with: Callable[[MotionState, float], Plan]) -> Plan | None:
-        """Plan from the current setpoint and publish; reject with the reason otherwise."""
+    def _execute(self, scheme: str, command: str, plan_with: Callable[[MotionState, float], Plan],
+                 received_ns: int | None = None) -> Plan | None:
+        """Plan from the current setpoint and publish; reject with the reason otherwise.
+
+        ``received_ns`` is the command's reception time (system clock, ns, from the
+        middleware's message info); ``status`` reports received -> trajectory published as
+        ``command_latency_ms``.
+        """
         if not self._enabled:
             self._reject(scheme, command, "controller disabled: call the enable service first")
             return None
@@ -390,6 +398,7 @@ class ControllerNode(Node):
             self._reject(scheme, command, str(error))
             return None
         self._publish_plan(plan)
+        latency_ms = (time.time_ns() - received_ns) * 1e-6 if received_ns else math.nan
         self._last_status = {
             "last_command": f"{scheme} {command}",
             "result": "accepted",
@@ -406,29 +415,32 @@ class ControllerNode(Node):
             target_pointing=plan.target_pointing,
             pointing_error=plan.pointing_error,
             replacement=plan.replacement,
+            command_latency_ms=latency_ms,
         )
         return plan
 
     # ------------------------------------------------------------------ commands
     def _on_joint_state_command(self, scheme: str, names: Sequence[str], message: JointState,
+                                info: Mapping[str, Any] | None,
                                 plan: Callable[[MotionState, Any, float], Plan]) -> None:
         try:
             values = values_from_joint_state(message, names)
         except ValueError as error:
             self._reject(scheme, f"{list(message.name)} {list(message.position)}", str(error))
             return
-        self._execute(scheme, _fmt(values), lambda start, now: plan(start, values, now))
+        self._execute(scheme, _fmt(values), lambda start, now: plan(start, values, now), received_time_ns(info))
 
-    def _on_base_angles(self, message: JointState) -> None:
-        self._on_joint_state_command("base_angles", JOINT_NAMES, message, self._planner.plan_base_angles)
+    # Two-argument callbacks: rclpy passes the message info (reception time) as well.
+    def _on_base_angles(self, message: JointState, info: Mapping[str, Any] | None) -> None:
+        self._on_joint_state_command("base_angles", JOINT_NAMES, message, info, self._planner.plan_base_angles)
 
-    def _on_tpp(self, message: JointState) -> None:
-        self._on_joint_state_command("tpp", TPP_NAMES, message, self._planner.plan_tpp)
+    def _on_tpp(self, message: JointState, info: Mapping[str, Any] | None) -> None:
+        self._on_joint_state_command("tpp", TPP_NAMES, message, info, self._planner.plan_tpp)
 
-    def _on_pointing(self, message: JointState) -> None:
-        self._on_joint_state_command("pointing", POINTING_NAMES, message, self._planner.plan_pointing)
+    def _on_pointing(self, message: JointState, info: Mapping[str, Any] | None) -> None:
+        self._on_joint_state_command("pointing", POINTING_NAMES, message, info, self._planner.plan_pointing)
 
-    def _on_direction(self, message: Vector3Stamped) -> None:
+    def _on_direction(self, message: Vector3Stamped, info: Mapping[str, Any] | None) -> None:
         try:
             vector = direction_from_vector3_stamped(message, self._values["base_frame_id"])
         except ValueError as error:
@@ -436,7 +448,7 @@ class ControllerNode(Node):
             self._reject("direction", f"[{v.x}, {v.y}, {v.z}] in {message.header.frame_id!r}", str(error))
             return
         self._execute("direction", _fmt(vector),
-                      lambda start, now: self._planner.plan_direction(start, vector, now))
+                      lambda start, now: self._planner.plan_direction(start, vector, now), received_time_ns(info))
 
     # ------------------------------------------------------------------ feedback
     def _on_joint_states(self, message: JointState) -> None:
@@ -466,7 +478,10 @@ class ControllerNode(Node):
         tpp = tpp_from_base_angles(settings.geometry, position, arm).tpp
         self._tpp_pub.publish(joint_state_message(TPP_NAMES, tpp, stamp))
         rate = self._values["marker_rate"]
-        if rate > 0.0 and now - self._last_marker_publish >= 1.0 / rate:
+        # Markers are the costliest feedback message: built only while someone (RViz)
+        # listens, so that they never delay a command for nobody.
+        if (rate > 0.0 and now - self._last_marker_publish >= 1.0 / rate
+                and self._marker_pub.get_subscription_count() > 0):
             self._last_marker_publish = now
             self._marker_pub.publish(mechanism_markers(
                 fk.base_hinges, fk.midpoints, fk.distal_hinges, fk.distal_center, fk.pointing,

@@ -543,20 +543,40 @@ def pointing_from_base_angles(geometry: Geometry, base_angles: ArrayLike) -> NDA
     if single is not None:
         return _pointing_scalar(geometry, single)
     theta = _as_poses("base_angles", base_angles)
-    mid = _midpoints(geometry, theta)
-    normal = np.cross(mid[..., 1, :] - mid[..., 0, :], mid[..., 2, :] - mid[..., 0, :])
-    normal = normal * np.where(normal[..., 2:] < 0.0, -1.0, 1.0)
-    length = np.linalg.norm(normal, axis=-1)
+    return _pointing_rows(geometry, theta)
+
+
+def _pointing_rows(geometry: Geometry, theta: NDArray[np.float64]) -> NDArray[np.float64]:
+    """:func:`pointing_from_base_angles` of finite ``theta`` (..., 3), not validated.
+
+    The same closed form as :func:`_forward`, written per component: on small stacks
+    numpy's per-call overhead (``np.cross``, ``einsum``, ``norm``) costs far more than the
+    arithmetic, and the planner calls this for every inspection.
+    """
+    r, l = geometry.r, geometry.l
+    radial = r - l * np.cos(theta)
+    height = l * np.sin(theta)
+    # M_i = (radial_i u_ix, radial_i u_iy, height_i).
+    x, y = radial * _U[:, 0], radial * _U[:, 1]
+    x0, y0, z0 = x[..., 0], y[..., 0], height[..., 0]
+    ax, ay, az = x[..., 1] - x0, y[..., 1] - y0, height[..., 1] - z0
+    bx, by, bz = x[..., 2] - x0, y[..., 2] - y0, height[..., 2] - z0
+    nx = ay * bz - az * by
+    ny = az * bx - ax * bz
+    nz = ax * by - ay * bx
+    if np.any(nz < 0.0):
+        sign = np.where(nz < 0.0, -1.0, 1.0)
+        nx, ny, nz = nx * sign, ny * sign, nz * sign
+    length = np.sqrt(nx * nx + ny * ny + nz * nz)
+    out = np.empty(theta.shape)
     with np.errstate(invalid="ignore", divide="ignore"):
-        n_z = normal[..., 2] / length
-        bad = ~(n_z > _DEGENERACY_TOL)
-        n_z = np.where(bad, np.nan, n_z)
-        plunge = np.einsum("...j,...j->...", normal, mid[..., 0, :]) / normal[..., 2]
-    tilt, azimuth = _tilt_azimuth_from_normal(normal)
-    tilt = np.where(bad, np.nan, tilt)
-    azimuth = np.where(bad, np.nan, azimuth)
-    plunge = np.where(bad, np.nan, plunge)
-    return np.stack([tilt, azimuth, plunge], axis=-1)
+        bad = ~(nz / length > _DEGENERACY_TOL)
+        out[..., 2] = (nx * x0 + ny * y0 + nz * z0) / nz
+    out[..., 0] = 2.0 * np.arctan2(np.hypot(nx, ny), nz)
+    out[..., 1] = np.arctan2(ny, nx)
+    if np.any(bad):
+        out[bad] = np.nan
+    return out
 
 
 # --------------------------------------------------------------------------------------
@@ -732,6 +752,68 @@ def _pointing_scalar(geometry: Geometry, theta: tuple[float, float, float]) -> N
     return np.array([tilt, math.atan2(ny, nx), plunge])
 
 
+def _inspection_scalar(
+    geometry: Geometry, theta: tuple[float, float, float]
+) -> tuple[tuple[float, float, float], tuple[float, float, float], list[list[float]]] | None:
+    """Pose, per-arm reach margins and the matrix whose condition number is the pointing
+    Jacobian's, for one set of base angles, in plain floats.
+
+    The arithmetic of :func:`pointing_from_base_angles` and :func:`_singularity_measures`
+    for a single pose (the planner inspects a few poses at a time, where numpy's per-call
+    overhead dominates). None when the pose does not exist or is at a singularity of the
+    formulas (then the array code decides).
+    """
+    r, l = geometry.r, geometry.l
+    cos_t = [math.cos(t) for t in theta]
+    sin_t = [math.sin(t) for t in theta]
+    radial = [r - l * c for c in cos_t]
+    height = [l * s for s in sin_t]
+    x0, y0, z0 = radial[0] * _UX[0], radial[0] * _UY[0], height[0]
+    ax, ay, az = radial[1] * _UX[1] - x0, radial[1] * _UY[1] - y0, height[1] - z0
+    bx, by, bz = radial[2] * _UX[2] - x0, radial[2] * _UY[2] - y0, height[2] - z0
+    nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    if nz < 0.0:
+        nx, ny, nz = -nx, -ny, -nz
+    length = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if not (length > 0.0 and nz / length > _DEGENERACY_TOL):
+        return None
+    plunge = (nx * x0 + ny * y0 + nz * z0) / nz
+    tilt = 2.0 * math.atan2(math.hypot(nx, ny), nz)
+    azimuth = math.atan2(ny, nx)
+    # The singularity measures of that pose (see _singularity_measures).
+    half = 0.5 * tilt
+    sin_half, n_z = math.sin(half), math.cos(half)
+    cos_az, sin_az = math.cos(azimuth), math.sin(azimuth)
+    if tilt >= 1e-3:
+        f = sin_half / tilt
+        g = (half * n_z - sin_half) / tilt**3
+    else:
+        f = 0.5 - tilt**2 / 48.0
+        g = -1.0 / 24.0 + tilt**2 / 960.0
+    v_x, v_y = tilt * cos_az, tilt * sin_az
+    g_x, g_y = g * v_x, g * v_y
+    half_f = -0.5 * f
+    xx, yx, zx = f + g_x * v_x, g_y * v_x, half_f * v_x
+    xy, yy, zy = g_x * v_y, f + g_y * v_y, half_f * v_y
+    margins = []
+    rows = []
+    for i in range(ARM_COUNT):
+        along = sin_half * cos_az * _UX[i] + sin_half * sin_az * _UY[i]
+        sine = (plunge * n_z - along * r) / (l * math.hypot(along, n_z))
+        margins.append(math.acos(min(abs(sine), 1.0)))
+        f_theta = l * (sin_t[i] * along + cos_t[i] * n_z)
+        if not abs(f_theta) > 1e-14 * l:
+            return None
+        r_x, r_y = radial[i] * _UX[i], radial[i] * _UY[i]
+        lever = l * sin_t[i] - plunge
+        rows.append([
+            (r_x * xx + r_y * yx + lever * zx) / f_theta,
+            (r_x * xy + r_y * yy + lever * zy) / f_theta,
+            (-l * n_z) / f_theta,
+        ])
+    return (tilt, azimuth, plunge), (margins[0], margins[1], margins[2]), rows
+
+
 def _inverse_scalar(
     geometry: Geometry,
     pose: tuple[float, float, float],
@@ -792,6 +874,38 @@ def _inverse_scalar(
         reach_margin=np.array(margins),
         branches=np.array(branches, dtype=np.int64),
     )
+
+
+def _knee_out_rows(
+    geometry: Geometry, pose: NDArray[np.float64], limits: Limits
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Knee-out base angles and reachability of valid poses (N, 3), not validated.
+
+    Equal to ``base_angles_from_pointing(geometry, pose, KNEE_OUT, limits)``'s
+    ``base_angles`` and ``reachable`` (``nan`` rows where unreachable) without the failure
+    codes, margins and the knee-in root: the planner solves every path sample with this
+    and asks the full function only to explain a failure.
+    """
+    tilt, plunge = pose[:, 0], pose[:, 2]
+    half = 0.5 * tilt
+    sin_half, n_z = np.sin(half), np.cos(half)
+    azimuth = pose[:, 1]
+    along = (sin_half * np.cos(azimuth))[:, None] * _U[:, 0] + (sin_half * np.sin(azimuth))[:, None] * _U[:, 1]
+    n_z3 = n_z[:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sine = ((plunge * n_z)[:, None] - along * geometry.r) / (geometry.l * np.hypot(along, n_z3))
+        theta = np.pi + np.arctan2(along, n_z3) - np.arcsin(np.clip(sine, -1.0, 1.0))
+        # Any failure (reach, motor limit, plunge limit, tilt) makes the pose unreachable.
+        arm_ok = (np.abs(sine) <= 1.0) & (theta >= limits.lower) & (theta <= limits.upper)
+    reachable = (
+        np.all(arm_ok, axis=-1)
+        & (n_z > _DEGENERACY_TOL)
+        & (plunge >= limits.plunge_lower)
+        & (plunge <= limits.plunge_upper)
+    )
+    if not np.all(reachable):
+        theta[~reachable] = np.nan
+    return theta, reachable
 
 
 def base_angles_from_pointing(
@@ -1152,6 +1266,75 @@ def base_angles_from_tpp(
     )
 
 
+def _tpp_knee_out_scalar(
+    geometry: Geometry, tpp: tuple[float, float, float], arm_index: int, limits: Limits
+) -> tuple[float, float, float] | None:
+    """Base angles of configuration 0 (both other arms knee-out) of one finite
+    ``(theta, p, phi)`` when it is valid within ``limits``, else None.
+
+    The arithmetic of :func:`base_angles_from_tpp` for a single command in plain floats
+    (numpy's functions on scalars for the transcendental ones, so the result is the same
+    to the last bit in practice); None also for anything but the regular case (a
+    degeneracy, an unreachable arm, a limit), where the caller asks the full function for
+    the reason.
+    """
+    theta_k, plunge, phi = tpp
+    if not abs(phi) < math.pi:
+        return None
+    r, l = float(geometry.r), geometry.l
+    tol = _DEGENERACY_TOL * l
+    ux, uy = _UX[arm_index], _UY[arm_index]
+    cos_t, sin_t = float(np.cos(theta_k)), float(np.sin(theta_k))
+    radial = r - l * cos_t
+    # Circle K of the arm (see _circle).
+    axis = (radial * ux, radial * uy, l * sin_t - plunge)
+    separation = math.sqrt(axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2])
+    if not separation > tol:
+        return None
+    along = (plunge**2 + r**2 - l**2 + separation**2) / (2.0 * separation)
+    center = [along * (c / separation) for c in axis]
+    center[2] += plunge
+    to_center = (center[0] - r * ux, center[1] - r * uy, center[2])
+    radius = math.sqrt(to_center[0] * to_center[0] + to_center[1] * to_center[1] + to_center[2] * to_center[2])
+    if not radius > tol:
+        return None
+    e1 = [c / radius for c in to_center]
+    e2 = _T[arm_index].tolist()
+    # Mirror plane (see _plane_from_tpp).
+    cos_phi, sin_phi = float(np.cos(phi)), float(np.sin(phi))
+    distal = [center[j] + radius * (cos_phi * e1[j] + sin_phi * e2[j]) for j in range(3)]
+    hinge = (r * ux, r * uy, 0.0)
+    chord = [distal[j] - hinge[j] for j in range(3)]
+    length = math.sqrt(chord[0] * chord[0] + chord[1] * chord[1] + chord[2] * chord[2])
+    if not length > tol:
+        return None
+    normal = [c / length for c in chord]
+    if normal[2] < 0.0:
+        normal = [-c for c in normal]
+    if not normal[2] > _DEGENERACY_TOL:
+        return None
+    mid_chord = [0.5 * (distal[j] + hinge[j]) for j in range(3)]
+    # Summed in the order numpy's einsum sums a 3-vector dot product.
+    offset = (normal[0] * mid_chord[0] + normal[2] * mid_chord[2]) + normal[1] * mid_chord[1]
+    if not (limits.plunge_lower <= plunge <= limits.plunge_upper):
+        return None
+    angles = []
+    for i in range(ARM_COUNT):
+        if i == arm_index:
+            angle = theta_k % _TWO_PI
+            angle = 0.0 if angle >= _TWO_PI else angle
+        else:
+            along_i = normal[0] * _UX[i] + normal[1] * _UY[i]
+            sine = (offset - along_i * r) / (l * float(np.hypot(along_i, normal[2])))
+            if not abs(sine) <= 1.0:
+                return None
+            angle = math.pi + float(np.arctan2(along_i, normal[2])) - float(np.arcsin(sine))
+        if not limits.motor_lower[i] <= angle <= limits.motor_upper[i]:
+            return None
+        angles.append(angle)
+    return angles[0], angles[1], angles[2]
+
+
 def pointing_from_tpp(geometry: Geometry, tpp: ArrayLike, arm: int = 1) -> TppResult:
     """``(tilt, azimuth, plunge)`` for ``(theta, p, phi)`` (no reachability check).
 
@@ -1238,10 +1421,15 @@ def singularity_measures(
 def _singularity_measures(
     geometry: Geometry, theta: NDArray[np.float64], pose: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """:func:`singularity_measures` on (N, 3) arrays; ``nan`` where ``pose`` is ``nan``."""
+    """:func:`singularity_measures` on (N, 3) arrays; ``nan`` where ``pose`` is ``nan``.
+
+    Written per component (no ``stack``/``eye``/``matmul``/``concatenate``), and the
+    ``where`` guards for the rare cases (tilt near 0, a singular row, no pose) are applied
+    only when one occurs: the planner calls this on a few to a few tens of rows per
+    inspection, where numpy's per-call overhead dominates.
+    """
     r, l = geometry.r, geometry.l
     tilt, azimuth, plunge = pose[:, 0], pose[:, 1], pose[:, 2]
-    valid = np.all(np.isfinite(pose), axis=-1)
     half = 0.5 * tilt
     sin_half, n_z = np.sin(half), np.cos(half)
     cos_az, sin_az = np.cos(azimuth), np.sin(azimuth)
@@ -1249,41 +1437,59 @@ def _singularity_measures(
     n_z3 = n_z[:, None]
     with np.errstate(invalid="ignore"):
         sine = ((plunge * n_z)[:, None] - along * r) / (l * np.hypot(along, n_z3))
-        margin = np.arccos(np.clip(np.abs(sine), 0.0, 1.0))
+        # |sine| >= 0, so clipping to [0, 1] is a minimum with 1 (nan stays nan).
+        margin = np.arccos(np.minimum(np.abs(sine), 1.0))
     cos_t, sin_t = np.cos(theta), np.sin(theta)
     # dF_i/dtheta_i for F_i = n.M_i - p n_z.
     f_theta = l * (sin_t * along + cos_t * n_z3)
     # dF_i/d(v, p/l) with the tilt vector v = tilt (cos az, sin az): no coordinate
     # singularity at tilt 0, unlike the azimuth. With f = sin(tilt/2)/tilt and
     # g = f'(tilt)/tilt: dn_xy/dv = f I + g v v^T, dn_z/dv = -f v / 2.
-    small = tilt < 1e-3
-    safe = np.where(small, 1.0, tilt)
-    f = np.where(small, 0.5 - tilt**2 / 48.0, np.sin(0.5 * safe) / safe)
-    g = np.where(
-        small,
-        -1.0 / 24.0 + tilt**2 / 960.0,
-        (0.5 * safe * np.cos(0.5 * safe) - np.sin(0.5 * safe)) / safe**3,
-    )
-    v = tilt[:, None] * np.stack([cos_az, sin_az], axis=-1)
-    dn_xy = f[:, None, None] * np.eye(2) + g[:, None, None] * v[:, :, None] * v[:, None, :]
-    dn_z = -0.5 * f[:, None] * v
+    if tilt.min() >= 1e-3:
+        f = sin_half / tilt
+        g = (half * n_z - sin_half) / tilt**3
+    else:
+        # Series near tilt 0 (and nan rows, which the min above does not order).
+        small = tilt < 1e-3
+        safe = np.where(small, 1.0, tilt)
+        f = np.where(small, 0.5 - tilt**2 / 48.0, np.sin(0.5 * safe) / safe)
+        g = np.where(
+            small,
+            -1.0 / 24.0 + tilt**2 / 960.0,
+            (0.5 * safe * np.cos(0.5 * safe) - np.sin(0.5 * safe)) / safe**3,
+        )
+    v_x, v_y = tilt * cos_az, tilt * sin_az
+    g_x, g_y = g * v_x, g * v_y
     radial = r - l * cos_t
-    f_v = (radial[:, :, None] * _U[None, :, :2]) @ dn_xy + (
-        (l * sin_t - plunge[:, None])[:, :, None] * dn_z[:, None, :]
-    )
-    f_p = np.broadcast_to((-l * n_z)[:, None, None], (tilt.size, ARM_COUNT, 1))
+    r_x, r_y = radial * _U[:, 0], radial * _U[:, 1]
+    lever = l * sin_t - plunge[:, None]
+    half_f = -0.5 * f
+    # Rows of F_y = (dF/dv_x, dF/dv_y, dF/d(p/l)), each (N, 3) over the arms.
+    f_vx = r_x * (f + g_x * v_x)[:, None] + r_y * (g_y * v_x)[:, None] + lever * (half_f * v_x)[:, None]
+    f_vy = r_x * (g_x * v_y)[:, None] + r_y * (f + g_y * v_y)[:, None] + lever * (half_f * v_y)[:, None]
     # J = -F_y^{-1} diag(F_theta) has the condition number of diag(1/F_theta) F_y.
-    zero = np.abs(f_theta) <= 1e-14 * l
+    if not np.abs(f_theta).min() > 1e-14 * l:
+        f_theta = np.where(np.abs(f_theta) <= 1e-14 * l, np.nan, f_theta)
+    inverse_jacobian = np.empty((tilt.size, ARM_COUNT, 3))
     with np.errstate(divide="ignore", invalid="ignore"):
-        inverse_jacobian = np.concatenate([f_v, f_p], axis=-1) / np.where(zero, np.nan, f_theta)[:, :, None]
-    finite = np.all(np.isfinite(inverse_jacobian), axis=(-2, -1))
-    singular_values = np.linalg.svd(
-        np.where(finite[:, None, None], inverse_jacobian, 0.0), compute_uv=False
-    )
+        inverse_jacobian[:, :, 0] = f_vx / f_theta
+        inverse_jacobian[:, :, 1] = f_vy / f_theta
+        inverse_jacobian[:, :, 2] = (-l * n_z3) / f_theta
+    finite = np.isfinite(inverse_jacobian.sum(axis=(-2, -1)))
+    all_finite = bool(finite.all())
+    if not all_finite:
+        inverse_jacobian[~finite] = 0.0
+    singular_values = np.linalg.svd(inverse_jacobian, compute_uv=False)
+    smallest = singular_values[:, -1]
     with np.errstate(divide="ignore", invalid="ignore"):
-        cond = singular_values[:, 0] / singular_values[:, -1]
-    cond = np.where(finite & (singular_values[:, -1] > 0.0), cond, np.inf)
-    return np.where(valid[:, None], margin, np.nan), np.where(valid, cond, np.nan)
+        cond = singular_values[:, 0] / smallest
+    if not (all_finite and smallest.min() > 0.0):
+        cond = np.where(finite & (smallest > 0.0), cond, np.inf)
+    valid = np.isfinite(pose.sum(axis=-1))
+    if not valid.all():
+        margin = np.where(valid[:, None], margin, np.nan)
+        cond = np.where(valid, cond, np.nan)
+    return margin, cond
 
 
 def reach_margin(geometry: Geometry, base_angles: ArrayLike) -> NDArray[np.float64]:

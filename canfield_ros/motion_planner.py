@@ -46,7 +46,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from canfield_ros.kinematics import (
-    singularity_measures,
     ARM_COUNT,
     Failure,
     Geometry,
@@ -58,6 +57,16 @@ from canfield_ros.kinematics import (
     direction_from_tilt_azimuth,
     pointing_from_base_angles,
     tilt_azimuth_from_direction,
+)
+
+# The unvalidated array cores of the kinematics, for inputs the planner has already
+# checked: the public wrappers' validation costs more than the maths on small stacks.
+from canfield_ros.kinematics import (
+    _inspection_scalar,
+    _knee_out_rows,
+    _pointing_rows,
+    _singularity_measures,
+    _tpp_knee_out_scalar,
 )
 from canfield_ros.workspace import nearest_reachable_direction, pointing_with_stuck_motor
 
@@ -97,6 +106,9 @@ _CURVED_PATH_HEADROOM = 0.97
 # A full-budget blend is kept only below these fractions of the limits (between two
 # trajectory points the sum of two motions may peak a little above the sampled values).
 _BLEND_ACCEPT = 0.995
+# Up to this many rows without poses are inspected in plain floats row by row (cheaper
+# than the array code's fixed cost of some fifty numpy calls).
+_SCALAR_ROWS = 6
 
 
 class CommandRejected(ValueError):
@@ -462,14 +474,17 @@ class _Path:
         """The path does not move (already at the target)."""
         return self.slew < 1e-12 and float(np.max(np.abs(self.grid_q - self.grid_q[0]))) < 1e-12
 
-    def derivatives(self, s: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
-        """``q, dq/ds, d^2q/ds^2`` at ``s`` (N,), each (N, 3)."""
+    def derivatives(
+        self, s: NDArray[np.float64], solved: NDArray[np.float64] | None = None
+    ) -> tuple[NDArray[np.float64], ...]:
+        """``q, dq/ds, d^2q/ds^2`` at ``s`` (N,), each (N, 3); ``solved`` is ``solve(s)``
+        when the caller already has it."""
         if self.linear or self.solve is None:
             start = self.grid_q[0]
             delta = self.grid_q[-1] - start
             q = start + s[:, None] * delta
             return q, np.broadcast_to(delta, q.shape), np.zeros_like(q)
-        q = self.solve(s)
+        q = self.solve(s) if solved is None else solved
         # Linear interpolation of the sampled derivatives: the velocities feed only the
         # Hermite segments between exact positions, so their small error does not
         # accumulate.
@@ -509,6 +524,12 @@ class _Path:
         return rate, accel
 
 
+_Samples = tuple[
+    NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]
+]
+"""``(times, s, ds/dt, d^2s/dt^2, path solved at s)`` of one timing of a path."""
+
+
 def _uniform_derivative(values: NDArray[np.float64], step: float) -> NDArray[np.float64]:
     """Second-order finite-difference derivative along axis 0 of uniform samples."""
     out = np.empty_like(values)
@@ -531,6 +552,39 @@ def _slerp(start: NDArray[np.float64], end: NDArray[np.float64], s: NDArray[np.f
     return (np.sin((1.0 - s) * angle)[:, None] * start + np.sin(s * angle)[:, None] * end) / sin_angle
 
 
+def _unit(vector: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``vector`` (3,) divided by its length."""
+    return vector / math.sqrt(float(vector @ vector))
+
+
+def _great_circle_poses(
+    start: NDArray[np.float64],
+    end: NDArray[np.float64],
+    angle: float,
+    sin_angle: float,
+    s: NDArray[np.float64],
+    plunge: float,
+    plunge_change: float,
+) -> NDArray[np.float64]:
+    """``(tilt, azimuth, plunge + s plunge_change)`` along the great circle, (N, 3).
+
+    The arithmetic of :func:`_slerp` and ``tilt_azimuth_from_direction`` for unit
+    ``start`` and ``end`` at ``angle`` apart (``sin_angle`` its sine), ``angle`` not
+    within 1e-9 of pi (so every direction is a finite unit vector and needs no
+    validation).
+    """
+    out = np.empty((s.size, 3))
+    if angle < 1e-12:
+        direction = np.broadcast_to(start, (s.size, 3))
+    else:
+        direction = (np.sin((1.0 - s) * angle)[:, None] * start + np.sin(s * angle)[:, None] * end) / sin_angle
+    x, y = direction[:, 0], direction[:, 1]
+    out[:, 0] = np.arctan2(np.hypot(x, y), direction[:, 2])
+    out[:, 1] = np.arctan2(y, x)
+    out[:, 2] = plunge + s * plunge_change
+    return out
+
+
 def _fmt(values: ArrayLike) -> str:
     return "[" + ", ".join(f"{v:.4g}" for v in np.asarray(values, dtype=float).reshape(-1)) + "]"
 
@@ -538,6 +592,16 @@ def _fmt(values: ArrayLike) -> str:
 # --------------------------------------------------------------------------------------
 # The planner
 # --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Bounds:
+    """Whole-array bounds of a clear inspection (see :meth:`MotionPlanner._inspect_clear`)."""
+
+    q_low: NDArray[np.float64]  # (3,) motor lower limits minus the round-off tolerance
+    q_high: NDArray[np.float64]  # (3,)
+    pose_low: NDArray[np.float64]  # (3,) (tilt, azimuth, plunge)
+    pose_high: NDArray[np.float64]  # (3,)
 
 
 class MotionPlanner:
@@ -561,6 +625,7 @@ class MotionPlanner:
             raise ValueError(f"settings must be PlannerSettings, got {settings!r}")
         self._settings = settings
         self._stuck: dict[int, float] = {}
+        self._bounds_cache: tuple[PlannerSettings, _Bounds] | None = None
 
     # ------------------------------------------------------------------ configuration
     @property
@@ -653,6 +718,13 @@ class MotionPlanner:
             raise CommandRejected(self._limit_text(arm, theta))
         if not settings.limits.plunge_lower <= plunge <= settings.limits.plunge_upper:
             raise CommandRejected(self._plunge_text(plunge))
+        fast = _tpp_knee_out_scalar(settings.geometry, (theta, plunge, phi), arm - 1, settings.limits)
+        if fast is not None:
+            # The regular case in plain floats; anything else is explained by the full
+            # function below.
+            target = np.array(fast)
+            target[arm - 1] = theta
+            return self._plan(start, start_time, "tpp", lambda q: self._joint_path(q, target))
         configurations = base_angles_from_tpp(settings.geometry, [theta, plunge, phi], arm, settings.limits)
         degeneracy = int(configurations.degeneracy)
         if degeneracy:
@@ -752,24 +824,35 @@ class MotionPlanner:
         q: NDArray[np.float64],
         poses: NDArray[np.float64] | None,
         from_start: bool,
-        target: str | None = None,
+        target: Callable[[], str] | None = None,
     ) -> tuple[str | None, float, float]:
         """``(reason or None, smallest reach margin, largest condition number)``.
 
-        With ``target`` (a description of the command), the last row is the target: it
-        must meet the thresholds even when the start does not, and a reason about it
-        starts with ``target``.
+        With ``target`` (returns a description of the command; called only to word a
+        reason), the last row is the target: it must meet the thresholds even when the
+        start does not, and a reason about it starts with the description.
         """
         reason, margin, cond = self._inspect_rows(q, poses, from_start, target is not None)
         if reason is not None and target is not None and reason[0] == q.shape[0] - 1:
-            return f"{target} rejected: " + reason[1].replace("motion ", "target "), margin, cond
+            return f"{target()} rejected: " + reason[1].replace("motion ", "target "), margin, cond
         return (reason[1] if reason is not None else None), margin, cond
 
     def _inspect_rows(
         self, q: NDArray[np.float64], poses: NDArray[np.float64] | None, from_start: bool, strict_last: bool
     ) -> tuple[tuple[int, str] | None, float, float]:
-        """Like :meth:`_inspect`, the reason as (row, text)."""
+        """Like :meth:`_inspect`, the reason as (row, text).
+
+        The common case, every row clear of every limit, is decided by a few whole-array
+        comparisons (:meth:`_inspect_clear`); any doubt falls through to the row-by-row
+        checks below, which find and word the first violation.
+        """
         settings = self._settings
+        if poses is None and q.shape[0] > 0:
+            clear, poses = self._inspect_clear(q, None, from_start, strict_last)
+        else:
+            clear, _ = self._inspect_clear(q, poses, from_start, strict_last)
+        if clear is not None:
+            return None, clear[0], clear[1]
         nan = float("nan")
 
         def pick(bad: NDArray[np.bool_]) -> int:
@@ -802,7 +885,7 @@ class MotionPlanner:
         if np.any(steep):
             k = pick(steep)
             return (k, f"motion reaches tilt {float(poses[k, 0]):.4f} rad above max_tilt {settings.max_tilt:.4f} rad"), nan, nan
-        margin, cond = singularity_measures(settings.geometry, q, poses)
+        margin, cond = _singularity_measures(settings.geometry, q, poses)
         floor = np.full(q.shape[0], settings.min_reach_margin)
         ceiling = np.full(q.shape[0], settings.max_condition_number)
         if from_start:
@@ -827,6 +910,104 @@ class MotionPlanner:
                 f"{settings.max_condition_number:.4g} at base angles {_fmt(q[k])} rad (too close to a singularity)"
             )), nan, nan
         return None, float(np.min(margin)), float(np.max(cond))
+
+    def _inspect_clear(
+        self, q: NDArray[np.float64], poses: NDArray[np.float64] | None, from_start: bool, strict_last: bool
+    ) -> tuple[tuple[float, float] | None, NDArray[np.float64] | None]:
+        """``((margin, cond), poses)`` when every row passes every check of
+        :meth:`_inspect_rows`, else ``(None, poses or None)``.
+
+        Each comparison is the negation of a violation test there with the same bounds, so
+        "clear" here implies no violation there; ``nan`` fails every comparison and falls
+        through. ``poses`` is computed when not given (once past the motor limits).
+        """
+        if q.shape[0] == 0:
+            return None, poses
+        if poses is None and q.shape[0] <= _SCALAR_ROWS:
+            return self._inspect_clear_scalar(q, from_start, strict_last), None
+        bounds = self._bounds()
+        if not ((q >= bounds.q_low) & (q <= bounds.q_high)).all():
+            return None, poses
+        settings = self._settings
+        if poses is None:
+            poses = _pointing_rows(settings.geometry, q)
+        if not ((poses >= bounds.pose_low) & (poses <= bounds.pose_high)).all():
+            return None, poses
+        margin, cond = _singularity_measures(settings.geometry, q, poses)
+        return self._clear_of_singularities(margin.min(axis=1).tolist(), cond.tolist(), from_start, strict_last), poses
+
+    def _inspect_clear_scalar(
+        self, q: NDArray[np.float64], from_start: bool, strict_last: bool
+    ) -> tuple[float, float] | None:
+        """:meth:`_inspect_clear` of a few rows without poses, in plain floats per row."""
+        bounds = self._bounds()
+        q_low, q_high = bounds.q_low.tolist(), bounds.q_high.tolist()
+        (_, _, plunge_low), (_, _, plunge_high) = bounds.pose_low.tolist(), bounds.pose_high.tolist()
+        tilt_high = float(bounds.pose_high[0])
+        geometry = self._settings.geometry
+        row_margin, matrices = [], []
+        for row in q.tolist():
+            if not all(low <= angle <= high for low, angle, high in zip(q_low, row, q_high)):
+                return None
+            inspected = _inspection_scalar(geometry, row)
+            if inspected is None:
+                return None
+            (tilt, _, plunge), margins, matrix = inspected
+            if not (tilt <= tilt_high and plunge_low <= plunge <= plunge_high):
+                return None
+            row_margin.append(min(margins))
+            matrices.append(matrix)
+        stacked = np.array(matrices)
+        if not math.isfinite(float(stacked.sum())):
+            return None
+        singular_values = np.linalg.svd(stacked, compute_uv=False)
+        smallest = singular_values[:, -1]
+        if not smallest.min() > 0.0:
+            return None
+        return self._clear_of_singularities(row_margin, (singular_values[:, 0] / smallest).tolist(), from_start, strict_last)
+
+    def _clear_of_singularities(
+        self, row_margin: list[float], row_cond: list[float], from_start: bool, strict_last: bool
+    ) -> tuple[float, float] | None:
+        """``(smallest margin, largest condition number)`` when every row meets the
+        thresholds of :meth:`_inspect_rows` (smallest margin and condition number per row
+        given), else None."""
+        settings = self._settings
+        if not math.isfinite(sum(row_margin) + sum(row_cond)):
+            return None
+        floor, ceiling = settings.min_reach_margin, settings.max_condition_number
+        if from_start:
+            floor, ceiling = min(floor, row_margin[0]), max(ceiling, row_cond[0])
+        body = len(row_margin) - 1 if strict_last else len(row_margin)
+        if body > 0 and not (
+            min(row_margin[:body]) >= floor - 1e-9 and max(row_cond[:body]) <= ceiling * (1.0 + 1e-9)
+        ):
+            return None
+        if strict_last and not (
+            row_margin[-1] >= settings.min_reach_margin - 1e-9
+            and row_cond[-1] <= settings.max_condition_number * (1.0 + 1e-9)
+        ):
+            return None
+        return min(row_margin), max(row_cond)
+
+    def _bounds(self) -> "_Bounds":
+        """The inspection bounds of the current settings (cached per settings object)."""
+        cached = self._bounds_cache
+        if cached is not None and cached[0] is self._settings:
+            return cached[1]
+        settings = self._settings
+        limits = settings.limits
+        tol = _ROUND_OFF * settings.geometry.l
+        big = np.finfo(float).max
+        bounds = _Bounds(
+            q_low=limits.lower - _ROUND_OFF,
+            q_high=limits.upper + _ROUND_OFF,
+            # (tilt, azimuth, plunge): azimuth only finite.
+            pose_low=np.array([-big, -big, limits.plunge_lower - tol]),
+            pose_high=np.array([settings.max_tilt + 1e-9, big, limits.plunge_upper + tol]),
+        )
+        self._bounds_cache = (settings, bounds)
+        return bounds
 
     def _finite(self, name: str, values: ArrayLike) -> NDArray[np.float64]:
         try:
@@ -908,8 +1089,9 @@ class MotionPlanner:
         grid_s = np.linspace(0.0, 1.0, samples)
         grid_q = start + grid_s[:, None] * (target - start)
         grid_q[-1] = target
-        poses = pointing_from_base_angles(self._settings.geometry, grid_q)
-        reason, margin, cond = self._inspect(grid_q, poses, True, f"target base angles {_fmt(target)} rad")
+        # Finite by construction (start and target are), so the unvalidated core applies.
+        poses = _pointing_rows(self._settings.geometry, grid_q)
+        reason, margin, cond = self._inspect(grid_q, poses, True, lambda: f"target base angles {_fmt(target)} rad")
         if reason is not None:
             raise CommandRejected(reason)
         return _Path(grid_s, grid_q, poses[-1].copy(), 0.0, True, None, margin, cond)
@@ -932,25 +1114,49 @@ class MotionPlanner:
         start_pose = pointing_from_base_angles(settings.geometry, start)
         if not np.all(np.isfinite(start_pose)):
             raise CommandRejected(f"the current base angles {_fmt(start)} rad have no pose")
-        start_direction = direction_from_tilt_azimuth(start_pose[0], start_pose[1])
-        start_plunge = float(start_pose[2])
+        start_tilt, start_azimuth, start_plunge = start_pose.tolist()
+        sin_tilt = math.sin(start_tilt)
+        start_direction = np.array(
+            [sin_tilt * math.cos(start_azimuth), sin_tilt * math.sin(start_azimuth), math.cos(start_tilt)]
+        )
         end_plunge = start_plunge if plunge is None else float(plunge)
-        angle = float(np.arccos(np.clip(start_direction @ direction, -1.0, 1.0)))
+        # numpy's arccos, not math.acos: they differ in the last bit, and the original
+        # arithmetic is kept bit for bit where it is cheap to.
+        angle = float(np.arccos(max(-1.0, min(1.0, float(start_direction @ direction)))))
         plunge_change = abs(end_plunge - start_plunge) / settings.geometry.l
         samples = max(3, int(math.ceil(max(angle, plunge_change) / _PATH_RESOLUTION)) + 1)
         grid_s = np.linspace(0.0, 1.0, samples)
+        # Clear of antipodal directions the great circle is well defined and every
+        # interpolated direction is a finite unit vector, so the kinematics' validation
+        # cannot fail and is skipped; near-antipodal paths keep the validating calls.
+        regular = math.pi - angle >= 1e-9
+        sin_angle = math.sin(angle)
 
         if stuck is None:
-            if end_plunge == start_plunge:
-                grid_poses = constant_plunge_path(start_direction, direction, start_plunge, samples)
+            if not regular:
+                if end_plunge == start_plunge:
+                    grid_poses = constant_plunge_path(start_direction, direction, start_plunge, samples)
+                else:
+                    tilt, azimuth = tilt_azimuth_from_direction(_slerp(start_direction, direction, grid_s))
+                    grid_poses = np.stack([tilt, azimuth, start_plunge + grid_s * (end_plunge - start_plunge)], axis=-1)
+            elif end_plunge == start_plunge:
+                # constant_plunge_path without its validation: it normalises both ends and
+                # takes the angle between them with numpy's sin.
+                a, e = _unit(start_direction), _unit(direction)
+                unit_angle = float(np.arccos(max(-1.0, min(1.0, float(a @ e)))))
+                grid_poses = _great_circle_poses(a, e, unit_angle, float(np.sin(unit_angle)), grid_s, start_plunge, 0.0)
             else:
-                tilt, azimuth = tilt_azimuth_from_direction(_slerp(start_direction, direction, grid_s))
-                grid_poses = np.stack([tilt, azimuth, start_plunge + grid_s * (end_plunge - start_plunge)], axis=-1)
+                grid_poses = _great_circle_poses(
+                    start_direction, direction, angle, math.sin(angle), grid_s, start_plunge, end_plunge - start_plunge
+                )
             if target_angles is not None:
                 # The commanded azimuth (any turn), so the status shows what was asked.
                 grid_poses[-1, :2] = target_angles
-            ik = base_angles_from_pointing(settings.geometry, grid_poses, limits=settings.limits)
-            if not np.all(ik.reachable):
+            # Every pose is finite with tilt in [0, pi]: the unvalidated IK applies; the
+            # full one explains a failure.
+            grid_q, reachable = _knee_out_rows(settings.geometry, grid_poses, settings.limits)
+            if not reachable.all():
+                ik = base_angles_from_pointing(settings.geometry, grid_poses, limits=settings.limits)
                 bad = np.flatnonzero(~ik.reachable)
                 k = samples - 1 if not ik.reachable[-1] else int(bad[0])
                 unlimited = base_angles_from_pointing(settings.geometry, grid_poses[k]).base_angles
@@ -960,12 +1166,16 @@ class MotionPlanner:
                     else f"the great circle leaves the workspace at {100.0 * grid_s[k]:.0f}% (pointing {_fmt(grid_poses[k])})"
                 )
                 raise CommandRejected(f"{where}: " + self._failure_text(ik.failure[k], unlimited))
-            grid_q = ik.base_angles
 
             def solve(s: NDArray[np.float64]) -> NDArray[np.float64]:
-                t, a = tilt_azimuth_from_direction(_slerp(start_direction, direction, s))
-                poses = np.stack([t, a, start_plunge + s * (end_plunge - start_plunge)], axis=-1)
-                return base_angles_from_pointing(settings.geometry, poses, limits=settings.limits).base_angles
+                if not regular:
+                    t, a = tilt_azimuth_from_direction(_slerp(start_direction, direction, s))
+                    poses = np.stack([t, a, start_plunge + s * (end_plunge - start_plunge)], axis=-1)
+                    return base_angles_from_pointing(settings.geometry, poses, limits=settings.limits).base_angles
+                poses = _great_circle_poses(
+                    start_direction, direction, angle, sin_angle, s, start_plunge, end_plunge - start_plunge
+                )
+                return _knee_out_rows(settings.geometry, poses, settings.limits)[0]
 
         else:
             motor, stuck_angle = stuck
@@ -988,7 +1198,7 @@ class MotionPlanner:
         self._require_operating_branch(start, grid_q[0])
         # The path starts at the current base angles exactly, not at their IK image.
         grid_q[0] = start
-        reason, margin, cond = self._inspect(grid_q, grid_poses, True, f"target pointing {_fmt(grid_poses[-1])}")
+        reason, margin, cond = self._inspect(grid_q, grid_poses, True, lambda: f"target pointing {_fmt(grid_poses[-1])}")
         if reason is not None:
             raise CommandRejected(reason)
         return _Path(grid_s, grid_q, grid_poses[-1].copy(), angle, False, solve, margin, cond)
@@ -1050,32 +1260,37 @@ class MotionPlanner:
         make_path: Callable[[NDArray[np.float64]], _Path],
     ) -> Plan:
         settings = self._settings
-        amax = settings.max_acceleration
         moving = bool(np.any(np.abs(start.velocity) > _MOVING_SPEED))
+        # Every attempt brakes at the full acceleration limit and gives the path the full
+        # budget, so the brake, its check, the path and its rate caps are shared.
+        brake = _Brake(start.velocity if moving else np.zeros(ARM_COUNT), settings.max_acceleration)
+        path_start = start.position + brake.travel
         if moving:
-            # (label, brake share of the acceleration, path budget, overlapped)
-            attempts = [("blend", 1.0, 1.0, True), ("brake-then-go", 1.0, 1.0, False)]
+            reason = self.validate_trajectory_positions(np.vstack([start.position, path_start]))
+            if reason is not None:
+                raise CommandRejected(f"braking from the current motion: {reason}")
+            # (label, overlapped)
+            attempts = [("blend", True), ("brake-then-go", False)]
         else:
-            attempts = [("rest", 1.0, 1.0, False)]
+            attempts = [("rest", False)]
+        path = make_path(path_start)
+        rate, accel = path.rate_caps(settings, 1.0)
+        if not (rate > 0.0 and accel > 0.0):
+            raise CommandRejected("the path cannot be timed within the velocity and acceleration limits")
+        brake_time = float(np.max(brake.stop_times)) if moving else 0.0
         last_reason = ""
-        paths: dict[float, _Path] = {}
-        for label, brake_share, budget, overlap in attempts:
-            brake = _Brake(start.velocity if moving else np.zeros(ARM_COUNT), amax * brake_share)
-            path_start = start.position + brake.travel
-            if moving:
-                reason = self.validate_trajectory_positions(np.vstack([start.position, path_start]))
-                if reason is not None:
-                    last_reason = f"braking from the current motion: {reason}"
-                    continue
-            if brake_share not in paths:
-                paths[brake_share] = make_path(path_start)
-            path = paths[brake_share]
-            rate, accel = path.rate_caps(settings, budget)
-            if not (rate > 0.0 and accel > 0.0):
-                raise CommandRejected("the path cannot be timed within the velocity and acceleration limits")
-            brake_time = float(np.max(brake.stop_times)) if moving else 0.0
-            law = _TimeLaw.fastest(rate, accel, delay=0.0 if overlap else brake_time)
-            trajectory = self._timed(path, law, brake, start, path_start, start_time, brake_time)
+        laws = [_TimeLaw.fastest(rate, accel, delay=0.0 if overlap else brake_time) for _, overlap in attempts]
+        prepared: list[_Samples | None] = [None] * len(attempts)
+        if len(attempts) > 1 and not path.linear and path.solve is not None:
+            # The blend is refused more often than not, so the brake-then-go timing usually
+            # runs too: solve the samples of both in one IK call (its cost is mostly per
+            # call, not per sample, and each sample's result does not depend on the batch).
+            timings = [self._law_samples(law, brake, brake_time) for law in laws]
+            solved = path.solve(np.concatenate([timing[1] for timing in timings]))
+            first_count = timings[0][1].size
+            prepared = [(*timings[0], solved[:first_count]), (*timings[1], solved[first_count:])]
+        for (label, overlap), law, samples in zip(attempts, laws, prepared):
+            trajectory = self._timed(path, law, brake, start, path_start, start_time, brake_time, samples)
             if trajectory is None:
                 raise CommandRejected("the path leaves the workspace between its validation samples")
             ratio = self._limit_ratio(trajectory)
@@ -1123,6 +1338,16 @@ class MotionPlanner:
         ratio_a = float(np.max(np.abs(trajectory.accelerations) / settings.max_acceleration))
         return max(ratio_v, ratio_a)
 
+    def _law_samples(
+        self, law: _TimeLaw, brake: _Brake, brake_time: float
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Trajectory times (s, from 0) of ``law`` with ``brake``, and ``s, ds/dt, d^2s/dt^2``
+        there."""
+        duration = max(law.delay + law.duration, brake_time)
+        times = self._sample_times(duration, law.knots + list(brake.stop_times))
+        s, s_rate, s_accel = law.evaluate(times)
+        return times, s, s_rate, s_accel
+
     def _timed(
         self,
         path: _Path,
@@ -1132,13 +1357,20 @@ class MotionPlanner:
         path_start: NDArray[np.float64],
         start_time: float,
         brake_time: float,
+        samples: "_Samples | None" = None,
     ) -> Trajectory | None:
         """The trajectory ``path(s(t))`` plus the brake's remaining travel; None if the exact
-        path leaves the limits between validation samples."""
-        duration = max(law.delay + law.duration, brake_time)
-        times = self._sample_times(duration, law.knots + list(brake.stop_times))
-        s, s_rate, s_accel = law.evaluate(times)
-        q, first, second = path.derivatives(s)
+        path leaves the limits between validation samples.
+
+        ``samples`` are the law's samples and the path solved there when the caller already
+        has them (see :meth:`_law_samples`).
+        """
+        if samples is None:
+            times, s, s_rate, s_accel = self._law_samples(law, brake, brake_time)
+            solved = None
+        else:
+            times, s, s_rate, s_accel, solved = samples
+        q, first, second = path.derivatives(s, solved)
         if not np.all(np.isfinite(q)):
             return None
         velocities = first * s_rate[:, None]

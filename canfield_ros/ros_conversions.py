@@ -12,7 +12,7 @@ as in ``docs/kinematics-conventions.md``; times are float seconds on the ROS clo
 from __future__ import annotations
 
 import math
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Duration, Time
@@ -302,6 +302,26 @@ def mechanism_markers(
     arrow.scale.z = 3.0 * width
     arrow.points = _points(np.vstack([p, p + 0.5 * link_length * a]))
     return MarkerArray(markers=[base, distal, links, joints, arrow])
+
+
+def received_time_ns(info: Mapping[str, Any] | None) -> int | None:
+    """When the middleware received a message: ``received_timestamp`` of rclpy's message info.
+
+    Parameters
+    ----------
+    info : mapping or None
+        The second argument of a two-argument subscription callback.
+
+    Returns
+    -------
+    int or None
+        Nanoseconds of the system clock (:func:`time.time_ns`); None when the middleware
+        gives no reception time.
+    """
+    if not info:
+        return None
+    stamp = info.get("received_timestamp", 0)
+    return int(stamp) if stamp else None
 
 
 def diagnostic_values(values: Mapping[str, object]) -> list[KeyValue]:

@@ -5,6 +5,7 @@
 /**/can_bridge:
   ros__parameters:
     sync_period: 0.01               # SYNC and setpoint period [s], 0.0005..0.1 (read-only)
+    sync_thread_priority: 0         # 0 = normal scheduling; 1..99 = SCHED_FIFO (read-only)
     heartbeat_timeout: 0.35         # drive heartbeat older than this: diagnostics STALE [s]
     heartbeat_fault_timeout: 1.0    # ... older than this: diagnostics ERROR [s]
     motor_limits:

@@ -14,13 +14,14 @@ node, and measures
 - **command → RPDO latency**: from a command accepted by the master (``submit_target``)
   to the first RPDO that carries it, p50 and p99; with ``--ros`` (inside the network
   namespace) also from a ``joint_command`` published by another ROS node to that RPDO on
-  the bus, through a ``CanBridgeNode`` in this process;
+  the bus, through a ``CanBridgeNode`` in this process, and from the command's reception
+  by the bridge's middleware (message info) to that RPDO;
 - **frames per second** on the bus against the ~8,000 frames/s of a 1 Mbit/s bus, and
   the bus load from worst-case frame lengths.
 
 Usage (udp_multicast and ``--ros`` only inside a private network namespace)::
 
-    unshare -rn sh -c 'ip link set lo up; ip route add 224.0.0.0/4 dev lo; \\
+    unshare -n sh -c 'ip link set lo up; ip route add 224.0.0.0/4 dev lo; \\
         CANFIELD_NETNS=1 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \\
         .venv/bin/python scripts/bench_can.py --ros'
     .venv/bin/python scripts/bench_can.py --cycles 2000 --no-multiprocess   # quick look
@@ -56,8 +57,14 @@ BITRATE = 1_000_000
 
 # A SYNC listener for another process: records SYNC arrival times on udp_multicast.
 LISTENER = textwrap.dedent('''
-    import json, sys, time
+    import json, os, sys, time
     from canfield_ros.can_bus import open_bus
+    if int(sys.argv[4]) > 0:
+        # Like the master's SYNC thread (sync_thread_priority); refused: normal scheduling.
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(sys.argv[4])))
+        except OSError:
+            pass
     bus = open_bus('udp_multicast', sys.argv[1])
     stamps, frames, deadline = [], 0, time.monotonic() + float(sys.argv[2])
     print('ready', flush=True)
@@ -90,11 +97,20 @@ def jitter_stats(intervals: np.ndarray, period: float) -> dict[str, float]:
             'p99': float(np.percentile(deviation, 99)), 'max': float(deviation.max())}
 
 
+SYNC_PRIORITY = 0  # --sync-priority: the bridge's sync_thread_priority
+
+
 def make_master(interface: str, channel: str, period: float,
                 max_acceleration: float = 10.0) -> BridgeMaster:
     return BridgeMaster(interface=interface, channel=channel, bitrate=BITRATE, drives=DRIVES,
                         limits=MotionLimits.uniform(0.35, 3.05, 2.0, max_acceleration),
-                        sync_period=period)
+                        sync_period=period, sync_priority=SYNC_PRIORITY)
+
+
+def scheduling_label(master: BridgeMaster) -> str:
+    """', FIFO 50' when the SYNC thread got SCHED_FIFO, '' otherwise."""
+    text = master.sync_scheduling
+    return f', FIFO {master.sync_priority}' if text.startswith('SCHED_FIFO') else ''
 
 
 def exercise(master: BridgeMaster, cycles: int, period: float, rng: np.random.Generator
@@ -120,6 +136,54 @@ def exercise(master: BridgeMaster, cycles: int, period: float, rng: np.random.Ge
     return time.monotonic() - start, frames
 
 
+def lone_thread_floor(rate: float, cycles: int) -> dict:
+    """The machine's own floor: a thread that only wakes up on the SYNC schedule.
+
+    Same sleep-then-spin scheme and scheduling (``--sync-priority``) as the SYNC thread,
+    nothing else running in the process: its jitter and its wake-ups half a period late or
+    later (which the SYNC thread would count as missed) are what the OS and the machine
+    cost before any CAN work is done. At most 10 s of cycles.
+    """
+    import threading
+
+    period = 1.0 / rate
+    count = max(100, min(cycles, int(10.0 * rate)))
+    intervals = np.empty(count)
+    late_counts = [0]
+    applied = ['']
+
+    def loop() -> None:
+        if SYNC_PRIORITY > 0:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(SYNC_PRIORITY))
+                applied[0] = f', FIFO {SYNC_PRIORITY}'
+            except OSError:
+                pass
+        clock = time.monotonic
+        deadline = clock() + period
+        last = None
+        for k in range(count + 1):
+            remaining = deadline - 0.0003 - clock()
+            if remaining > 0:
+                time.sleep(remaining)
+            if clock() - deadline >= period / 2:
+                late_counts[0] += 1
+            while clock() < deadline:
+                pass
+            now = clock()
+            if last is not None:
+                intervals[k - 1] = now - last
+            last = now
+            deadline += period
+
+    thread = threading.Thread(target=loop)
+    thread.start()
+    thread.join()
+    return {'setup': 'floor: lone wake-up thread' + applied[0], 'rate': rate,
+            'cycles': count, 'missed': late_counts[0], 'jitter': jitter_stats(intervals, period),
+            'latency': np.full(2, np.nan), 'frames_per_s': 0.0, 'cycle_p99_ms': float('nan')}
+
+
 def run_in_process(rate: float, cycles: int, rng: np.random.Generator) -> dict:
     period = 1.0 / rate
     channel = f'bench-{uuid.uuid4().hex[:8]}'
@@ -132,7 +196,7 @@ def run_in_process(rate: float, cycles: int, rng: np.random.Generator) -> dict:
         intervals = master.sync_intervals()
         bits_tx, bits_rx = master.traffic_bits()
         result = {
-            'setup': 'one process, virtual', 'rate': rate, 'cycles': len(intervals),
+            'setup': 'one process, virtual' + scheduling_label(master), 'rate': rate, 'cycles': len(intervals),
             'missed': master.bus_snapshot().missed_syncs,
             'jitter': jitter_stats(intervals, period),
             'latency': np.percentile(master.command_latencies(), [50, 99]) * 1e3,
@@ -155,7 +219,7 @@ def run_multiprocess(rate: float, cycles: int, rng: np.random.Generator) -> dict
         sim = subprocess.Popen([sys.executable, '-c', SIMULATOR, channel, str(duration + 3)],
                                stdout=subprocess.PIPE, text=True, env=env)
         listener = subprocess.Popen([sys.executable, '-c', LISTENER, channel,
-                                     str(duration + 1), str(out)],
+                                     str(duration + 1), str(out), str(SYNC_PRIORITY)],
                                     stdout=subprocess.PIPE, text=True, env=env)
         for process in (sim, listener):
             if process.stdout.readline().strip() != 'ready':
@@ -169,6 +233,7 @@ def run_multiprocess(rate: float, cycles: int, rng: np.random.Generator) -> dict
             missed = master.bus_snapshot().missed_syncs
             latency = np.percentile(master.command_latencies(), [50, 99]) * 1e3
             cycle_p99 = float(np.percentile(master.cycle_durations(), 99) * 1e3)
+            label = scheduling_label(master)
         finally:
             master.stop()
         listener.wait(timeout=duration + 30)
@@ -178,7 +243,7 @@ def run_multiprocess(rate: float, cycles: int, rng: np.random.Generator) -> dict
     remote = np.diff(stamps)
     remote = remote[remote < 5 * period]   # drop the gap before/after the run
     return {
-        'setup': 'processes, udp_multicast', 'rate': rate, 'cycles': len(intervals),
+        'setup': 'processes, udp_multicast' + label, 'rate': rate, 'cycles': len(intervals),
         'missed': missed, 'jitter': jitter_stats(intervals, period),
         'remote_jitter': jitter_stats(remote[-len(intervals):], period),
         'latency': latency, 'frames_per_s': frames / elapsed, 'cycle_p99_ms': cycle_p99,
@@ -209,7 +274,8 @@ def run_ros_latency(rate: float, commands: int, rng: np.random.Generator) -> dic
     recorder = can.Bus(interface='virtual', channel=channel)
     bridge = CanBridgeNode(context=context, parameter_overrides=[
         Parameter('can_channel', value=channel), Parameter('sync_period', value=period),
-        Parameter('max_acceleration', value=[1000.0] * 3)])
+        Parameter('max_acceleration', value=[1000.0] * 3),
+        Parameter('sync_thread_priority', value=SYNC_PRIORITY)])
     probe = rclpy.create_node('bench_probe', namespace='/canfield', context=context)
     publisher = probe.create_publisher(JointState, 'joint_command', 10)
     executor = MultiThreadedExecutor(num_threads=4, context=context)
@@ -275,34 +341,46 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--ros', action='store_true',
                         help='also measure joint_command → RPDO through a CanBridgeNode')
     parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--sync-priority', type=int, default=0, choices=range(0, 100),
+                        metavar='0..99',
+                        help="the bridge's sync_thread_priority: 0 = normal scheduling, "
+                             '1..99 = SCHED_FIFO for the SYNC thread (and the SYNC listener)')
     args = parser.parse_args(argv)
+    global SYNC_PRIORITY
+    SYNC_PRIORITY = args.sync_priority
     in_netns = os.environ.get('CANFIELD_NETNS') == '1'
     if (not args.no_multiprocess or args.ros) and not in_netns:
         parser.error('udp_multicast and ROS runs must run inside the private network '
                      'namespace (see the usage above), or pass --no-multiprocess')
     rng = np.random.default_rng(args.seed)
-    results = [run_in_process(rate, args.cycles, rng) for rate in args.rates]
+    results = []
+    for rate in args.rates:
+        results += [lone_thread_floor(rate, args.cycles), run_in_process(rate, args.cycles, rng)]
     if not args.no_multiprocess:
         results += [run_multiprocess(rate, args.cycles, rng)
                     for rate in args.multiprocess_rates]
 
     per_cycle_bits = frame_bits(0) + 3 * (frame_bits(6) * 3)
     print(f'\nSYNC jitter = |SYNC interval - period| (ms), {args.cycles} cycles per run, '
-          'three simulated drives, a trajectory streaming')
-    header = (f'{"setup":<26}{"rate":>7}{"cycles":>8}{"missed":>8}{"p50":>8}{"p99":>8}'
+          'three simulated drives, a trajectory streaming; sync_thread_priority '
+          f'{args.sync_priority}')
+    header = (f'{"setup":<37}{"rate":>7}{"cycles":>8}{"missed":>8}{"p50":>8}{"p99":>8}'
               f'{"max":>8}{"rx p99":>8}{"rx max":>8}{"cmd p50":>9}{"cmd p99":>9}'
               f'{"cycle p99":>10}{"frames/s":>10}{"budget":>8}')
     print(header)
     print('-' * len(header))
     for r in results:
         remote = r.get('remote_jitter')
-        print(f'{r["setup"]:<26}{r["rate"]:>6.0f}H{r["cycles"]:>8}{r["missed"]:>8}'
+        print(f'{r["setup"]:<37}{r["rate"]:>6.0f}H{r["cycles"]:>8}{r["missed"]:>8}'
               f'{r["jitter"]["p50"]:>8.3f}{r["jitter"]["p99"]:>8.3f}{r["jitter"]["max"]:>8.3f}'
               + (f'{remote["p99"]:>8.3f}{remote["max"]:>8.3f}' if remote else f'{"-":>8}{"-":>8}')
               + f'{r["latency"][0]:>9.3f}{r["latency"][1]:>9.3f}{r["cycle_p99_ms"]:>10.3f}'
               f'{r["frames_per_s"]:>10.0f}{100 * r["frames_per_s"] / FRAME_BUDGET:>7.0f}%')
     print('\nrx: SYNC intervals as received by another process. cmd: command accepted by '
           'the master -> first RPDO carrying it (ms). cycle: SYNC -> last RPDO sent (ms).')
+    print('floor: a thread of this process that only sleeps and spins to the same schedule '
+          '(at most 10 s); its "missed" are wake-ups half a period late or later, what the '
+          'machine alone costs.')
     print(f'Frames per SYNC cycle: 1 SYNC + 3 RPDO1 + 3 TPDO1 + 3 TPDO2 = 10 '
           f'(+ heartbeats); worst-case {per_cycle_bits} bits, i.e. '
           f'{per_cycle_bits * 1000 / BITRATE * 100:.0f} % of 1 Mbit/s at 1 kHz.')
@@ -311,7 +389,7 @@ def main(argv: list[str] | None = None) -> int:
             r = run_ros_latency(rate, 150, rng)
             print(f'joint_command -> RPDO on the bus at {rate:.0f} Hz ({r["count"]} commands): '
                   f'p50 {r["ros"][0]:.3f} ms, p99 {r["ros"][1]:.3f} ms '
-                  f'(target <= {1e3 / rate + 2:.1f} ms); accepted -> RPDO p50 '
+                  f'(target <= {1e3 / rate + 2:.1f} ms); received by the bridge -> RPDO p50 '
                   f'{r["internal"][0]:.3f} ms, p99 {r["internal"][1]:.3f} ms')
     return 0
 

@@ -14,12 +14,20 @@ enters one itself with ``unshare -rn`` unless ``CANFIELD_NETNS=1``):
   joint_states every 10 ms) and the user, who publishes one command at a time and
   records when the trajectory (or the echo) arrives.
 
+Two measures of each latency, for the echo and the controller alike:
+
+* **round trip**: probe publish -> reply received by the probe (two DDS hops and the
+  probe's own executor included);
+* **in node**: the message's reception by the middleware in the node (rclpy message
+  info ``received_timestamp``) -> the reply's ``publish()`` returned, i.e. "command
+  received -> trajectory published"; the controller reports it in ``status``
+  (``command_latency_ms``), the echo on ``echo/latency``.
+
 Phases
 ------
-1. Echo baseline: N messages, one at a time; latency = probe publish -> echo received.
+1. Echo baseline: N messages, one at a time.
 2. Controller: N commands cycling through all four schemes, one at a time, while the
-   joint moves (so most plans replace a motion in progress); latency = probe publish ->
-   joint_trajectory received.
+   joint moves (so most plans replace a motion in progress).
 3. Storm: base-angle commands at 1 kHz for ``--storm-seconds`` (default 60). Every target
    is unique, so each trajectory names the command it answers: latency and staleness per
    second, the controller's resident memory each second, and whether the last command won.
@@ -43,15 +51,22 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 
 ECHO_CODE = """
+import time
 import rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
 rclpy.init()
 qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
 node = Node('echo', namespace='/canfield')
 publisher = node.create_publisher(JointState, 'echo/out', qos)
-node.create_subscription(JointState, 'echo/in', publisher.publish, qos)
+report = node.create_publisher(Float64, 'echo/latency', 10)
+def echo(message, info):
+    publisher.publish(message)
+    # Reported after the echo, as the controller reports in status after the trajectory.
+    report.publish(Float64(data=(time.time_ns() - info['received_timestamp']) * 1e-6))
+node.create_subscription(JointState, 'echo/in', echo, qos)
 try:
     rclpy.spin(node)
 except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
@@ -101,12 +116,14 @@ def main() -> int:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from diagnostic_msgs.msg import DiagnosticStatus
     from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
     from geometry_msgs.msg import Vector3Stamped
     from std_srvs.srv import Trigger
     from trajectory_msgs.msg import JointTrajectory
 
-    from canfield_ros.qos import COMMAND_QOS, FEEDBACK_QOS, TRAJECTORY_QOS
+    from canfield_ros.qos import COMMAND_QOS, FEEDBACK_QOS, LATCHED_QOS, TRAJECTORY_QOS
     from canfield_ros.kinematics import Geometry, Limits, base_angles_from_pointing
     from canfield_ros.ros_conversions import seconds_from_time
     from canfield_ros.setpoint_stream import Trajectory as BridgeTrajectory
@@ -144,6 +161,18 @@ def main() -> int:
         echoed[message.header.frame_id] = time.perf_counter()
         arrival.set()
 
+    echo_in_node: list[float] = []
+    status_latency: list[float] = []  # command_latency_ms of accepted commands, in order
+
+    def on_echo_latency(message: Float64) -> None:
+        echo_in_node.append(message.data)
+
+    def on_status(message: DiagnosticStatus) -> None:
+        values = {kv.key: kv.value for kv in message.values}
+        if values.get("result") == "accepted" and "command_latency_ms" in values:
+            with lock:
+                status_latency.append(float(values["command_latency_ms"]))
+
     def tick() -> None:
         with lock:
             trajectory = state["trajectory"]
@@ -161,6 +190,8 @@ def main() -> int:
     echo_in = probe.create_publisher(JointState, "echo/in", echo_qos)
     probe.create_subscription(JointTrajectory, "joint_trajectory", on_trajectory, TRAJECTORY_QOS)
     probe.create_subscription(JointState, "echo/out", on_echo, echo_qos)
+    probe.create_subscription(Float64, "echo/latency", on_echo_latency, 10)
+    probe.create_subscription(DiagnosticStatus, "status", on_status, LATCHED_QOS)
     probe.create_timer(0.01, tick)
     enable = probe.create_client(Trigger, "enable")
     executor = SingleThreadedExecutor()
@@ -219,11 +250,13 @@ def main() -> int:
 
         senders = [("pointing", pointing), ("direction", slew), ("base_angles", base), ("tpp", tpp)]
         latency: dict[str, list[float]] = {name: [] for name, _ in senders}
+        in_node: dict[str, list[float]] = {name: [] for name, _ in senders}
         missing = 0
         for index in range(arguments.samples):
             name, send = senders[index % len(senders)]
             with lock:
                 count = len(received)
+                status_before = len(status_latency)
             arrival.clear()
             sent = time.perf_counter()
             send(index)
@@ -239,26 +272,35 @@ def main() -> int:
                         break
             missing += not got
             time.sleep(0.03)  # the joint keeps moving: most commands replace a motion
+            with lock:
+                # The first "accepted" status after the send is this command's.
+                if got and len(status_latency) > status_before:
+                    in_node[name].append(status_latency[status_before])
 
-        all_latency = [v for values in latency.values() for v in values]
-        echo_p50 = float(np.percentile(echo_latency, 50)) if echo_latency else math.nan
-        echo_p99 = float(np.percentile(echo_latency, 99)) if echo_latency else math.nan
-        print("== command -> trajectory latency (probe publish -> joint_trajectory received) ==")
-        print(f"echo baseline       : {percentiles(echo_latency)}")
-        for name, values in latency.items():
-            print(f"controller {name:<9}: {percentiles(values)}")
-        print(f"controller all      : {percentiles(all_latency)}  (no answer: {missing}, "
-              "i.e. rejected or timed out)")
-        if all_latency:
-            p50, p99 = np.percentile(all_latency, 50), np.percentile(all_latency, 99)
-            print(f"ratio controller/echo: p50 {p50 / echo_p50:.2f}x  p99 {p99 / echo_p99:.2f}x  "
-                  f"(targets: p99 <= 2 ms, <= 2x echo)")
+        def report(title: str, echo_values: list[float], per_scheme: dict[str, list[float]]) -> None:
+            every = [v for values in per_scheme.values() for v in values]
+            print(title)
+            print(f"echo baseline       : {percentiles(echo_values)}")
+            for name, values in per_scheme.items():
+                print(f"controller {name:<9}: {percentiles(values)}")
+            print(f"controller all      : {percentiles(every)}")
+            if every and echo_values:
+                ratio50 = np.percentile(every, 50) / np.percentile(echo_values, 50)
+                ratio99 = np.percentile(every, 99) / np.percentile(echo_values, 99)
+                print(f"ratio controller/echo: p50 {ratio50:.2f}x  p99 {ratio99:.2f}x")
+
+        report("== round trip: probe publish -> reply received by the probe (ms) ==", echo_latency, latency)
+        print(f"(no answer: {missing}, i.e. rejected or timed out)")
+        report("== in node: received by the middleware -> reply published (ms) ==", echo_in_node[-len(echo_latency):],
+               in_node)
+        print("targets: command received -> trajectory published p99 <= 2 ms, and <= 2x the bare rclpy echo")
 
         # ---------------- phase 3: storm
         period = 1.0 / arguments.storm_rate
         targets: dict[int, tuple[int, float]] = {}
         with lock:
             first = len(received)
+            first_status = len(status_latency)
         memory: list[tuple[float, int]] = [(0.0, rss_kib(controller.pid))]
         start = time.perf_counter()
         next_send = start
@@ -307,6 +349,9 @@ def main() -> int:
             print(f"latency command -> its trajectory, whole storm: {percentiles(list(data[:, 2]))}")
             print(f"  first sixth: p50 {np.percentile(early, 50):.3f} ms p99 {np.percentile(early, 99):.3f} ms; "
                   f"last sixth: p50 {np.percentile(late, 50):.3f} ms p99 {np.percentile(late, 99):.3f} ms")
+            with lock:
+                storm_in_node = status_latency[first_status:]
+            print(f"in node (received -> trajectory published), whole storm: {percentiles(storm_in_node)}")
             print(f"  per-second p99 range: {min(np.percentile(w, 99) for w in windows):.3f} .. "
                   f"{max(np.percentile(w, 99) for w in windows):.3f} ms")
         rss = np.array([m for _, m in memory if m > 0])

@@ -130,6 +130,45 @@ def test_sync_schedule_keeps_its_rate_and_counts_missed_cycles():
     assert bus.state.value == 'stopped'
 
 
+def test_refused_realtime_priority_falls_back_to_normal_scheduling(monkeypatch):
+    from canfield_ros import bridge_master
+    from canfield_ros.bridge_master import BridgeMaster, DriveConfig
+    from canfield_ros.setpoint_stream import MotionLimits
+
+    asked = []
+
+    def refuse(pid, policy, param):
+        asked.append((pid, policy, param.sched_priority))
+        raise PermissionError(1, 'Operation not permitted')
+
+    monkeypatch.setattr(bridge_master.os, 'sched_setscheduler', refuse)
+    warnings = []
+
+    class Logger:
+        def __getattr__(self, level):
+            return (lambda text: warnings.append(text)) if level == 'warning' else (lambda text: None)
+
+    channel = f'prio-{uuid.uuid4().hex[:8]}'
+    recorder = can.Bus(interface='virtual', channel=channel)
+    master = BridgeMaster(interface='virtual', channel=channel, bitrate=1_000_000,
+                          drives=[DriveConfig(n, UNITS) for n in (1, 2, 3)],
+                          limits=MotionLimits.uniform(0.35, 3.05, 2.0, 10.0),
+                          sync_period=0.01, sync_priority=42, logger=Logger())
+    master.start()
+    try:
+        time.sleep(0.3)
+    finally:
+        master.stop()
+        syncs = []
+        while (msg := recorder.recv(timeout=0.0)) is not None:
+            syncs += [msg] if msg.arbitration_id == cp.SYNC_COB_ID else []
+        recorder.shutdown()
+    assert asked == [(0, bridge_master.os.SCHED_FIFO, 42)]   # the SYNC thread itself
+    assert master.sync_scheduling.startswith('normal (SCHED_FIFO 42 refused')
+    assert any('SCHED_FIFO priority 42 refused' in text for text in warnings)
+    assert len(syncs) >= 10, 'the SYNC thread must go on with normal scheduling'
+
+
 def test_master_refuses_commands_until_enabled_and_bad_configuration():
     from canfield_ros.bridge_master import BridgeMaster, DriveConfig
     from canfield_ros.setpoint_stream import MotionLimits
@@ -144,7 +183,9 @@ def test_master_refuses_commands_until_enabled_and_bad_configuration():
                           ({'master_node_id': 3}, 'master_node_id'),
                           ({'bitrate': 0}, 'can_bitrate'),
                           ({'drives': drives[:2]}, '3 drives'),
-                          ({'master_heartbeat_period': 0.0}, 'master_heartbeat_period')):
+                          ({'master_heartbeat_period': 0.0}, 'master_heartbeat_period'),
+                          ({'sync_priority': 100}, 'sync_priority'),
+                          ({'sync_priority': -1}, 'sync_priority')):
         arguments = dict(interface='virtual', channel='x', bitrate=1_000_000, drives=drives,
                          limits=limits)
         arguments.update(kwargs)

@@ -237,6 +237,9 @@ def test_every_scheme_ends_at_the_core_answer(system):
     status = last_status(s.probe)
     assert status["result"] == "accepted" and float(status["reach_margin"]) > 0.05
     assert 1.0 <= float(status["condition_number"]) < 20.0
+    # Received by the middleware -> trajectory published: measured, positive, and well
+    # under the time the test waited for it (timings themselves: the benchmark).
+    assert 0.0 < float(status["command_latency_ms"]) < 5000.0
     wait_until_idle(s, message)
     # Base angles (names empty: theta1..3 order).
     target = HOME + np.array([0.2, -0.1, 0.15])

@@ -470,3 +470,27 @@ def test_set_stuck_motor_validates():
         planner.set_stuck_motor(4, 1.0)
     with pytest.raises(ValueError, match="finite"):
         planner.set_stuck_motor(1, math.nan)
+
+
+# ----------------------------------------------------------------------------------------
+# The fast inspection paths agree with the row-by-row checks
+# ----------------------------------------------------------------------------------------
+
+
+@DERANDOMIZED
+@given(reachable_pointing, st.lists(st.tuples(*[st.floats(-0.4, 0.4)] * 3), min_size=1, max_size=12),
+       st.booleans(), st.booleans())
+def test_fast_inspection_agrees_with_the_full_checks(pose, offsets, from_start, strict_last):
+    planner = MotionPlanner(make_settings(min_reach_margin=0.3, max_condition_number=4.0))
+    start = base_angles_from_pointing(GEOMETRY, pose, limits=LIMITS).base_angles
+    q = start + np.asarray(offsets)
+    clear, _ = planner._inspect_clear(q, None, from_start, strict_last)
+    # The full checks alone: the fast path disabled.
+    planner._inspect_clear = lambda *args: (None, None)
+    reason, margin, cond = planner._inspect_rows(q, None, from_start, strict_last)
+    # "Clear" must imply no violation with the same measures; the fast path may defer
+    # (None) on any doubt, which the full checks then decide.
+    if clear is not None:
+        assert reason is None
+        assert clear[0] == pytest.approx(margin, abs=1e-12)
+        assert clear[1] == pytest.approx(cond, rel=1e-9)
