@@ -39,6 +39,7 @@ Conventions (frames, angles, branches, arm numbers 1..3) follow
 from __future__ import annotations
 
 import math
+from functools import cached_property
 from dataclasses import dataclass, field, replace
 from typing import Callable, Sequence
 
@@ -344,15 +345,17 @@ class _TimeLaw:
     acceleration: float  # |d^2 s/dt^2|, 1/s^2
     delay: float = 0.0
 
-    @property
+    # The derived quantities are read many times per plan: computed once per law
+    # (cached_property writes the instance dict, which a frozen dataclass allows).
+    @cached_property
     def ramp(self) -> float:
         return self.rate / self.acceleration if self.acceleration > 0.0 else 0.0
 
-    @property
+    @cached_property
     def cruise(self) -> float:
         return max(0.0, 1.0 / self.rate - self.ramp) if self.rate > 0.0 else 0.0
 
-    @property
+    @cached_property
     def duration(self) -> float:
         return 2.0 * self.ramp + self.cruise
 
@@ -375,21 +378,29 @@ class _TimeLaw:
         if self.rate <= 0.0:
             ones = np.ones_like(t)
             return ones, np.zeros_like(t), np.zeros_like(t)
-        tau = np.clip(t - self.delay, 0.0, self.duration)
-        a, v, ramp, cruise = self.acceleration, self.rate, self.ramp, self.cruise
-        decel_start = ramp + cruise
-        in_ramp = tau < ramp
-        in_decel = tau > decel_start
-        back = self.duration - tau
-        s = np.where(in_ramp, 0.5 * a * tau**2, np.where(in_decel, 1.0 - 0.5 * a * back**2, 0.5 * a * ramp**2 + v * (tau - ramp)))
-        rate = np.where(in_ramp, a * tau, np.where(in_decel, a * back, v))
-        accel = np.where(in_ramp, a, np.where(in_decel, -a, 0.0))
-        before = t < self.delay
-        after = t - self.delay >= self.duration
-        s = np.where(before, 0.0, np.where(after, 1.0, s))
-        rate = np.where(before | after, 0.0, rate)
-        accel = np.where(before | after, 0.0, accel)
-        return s, rate, accel
+        # In plain floats per time: a trajectory has some tens of points, where the two
+        # dozen numpy calls of a vectorised version cost more. Each branch is the
+        # arithmetic of the phase it stands for (before the delay: at rest at 0; from
+        # ``duration`` on: at rest at 1; ``tau**2`` as numpy squares, ``tau * tau``).
+        a, v, ramp, duration, delay = self.acceleration, self.rate, self.ramp, self.duration, self.delay
+        decel_start = ramp + self.cruise
+        half_a = 0.5 * a
+        cruise_base = 0.5 * a * ramp**2
+        s, rate, accel = [], [], []
+        for time in t.tolist():
+            tau = time - delay
+            if tau < 0.0:  # t < delay exactly: the difference keeps the sign
+                s.append(0.0), rate.append(0.0), accel.append(0.0)
+            elif tau >= duration:
+                s.append(1.0), rate.append(0.0), accel.append(0.0)
+            elif tau < ramp:
+                s.append(half_a * (tau * tau)), rate.append(a * tau), accel.append(a)
+            elif tau > decel_start:
+                back = duration - tau
+                s.append(1.0 - half_a * (back * back)), rate.append(a * back), accel.append(-a)
+            else:
+                s.append(cruise_base + v * (tau - ramp)), rate.append(v), accel.append(0.0)
+        return np.array(s), np.array(rate), np.array(accel)
 
 
 @dataclass(frozen=True)
@@ -399,9 +410,15 @@ class _Brake:
     velocity: NDArray[np.float64]  # (3,) rad/s at t = 0
     deceleration: NDArray[np.float64]  # (3,) rad/s^2, > 0
 
-    @property
+    @cached_property
     def stop_times(self) -> NDArray[np.float64]:
+        """Time to rest per motor, s (computed once: read several times per plan)."""
         return np.abs(self.velocity) / self.deceleration
+
+    @cached_property
+    def stop_time_list(self) -> list[float]:
+        """:attr:`stop_times` as plain floats."""
+        return self.stop_times.tolist()
 
     @property
     def travel(self) -> NDArray[np.float64]:
@@ -785,7 +802,7 @@ class MotionPlanner:
         start = self._pin_stuck(start) if len(self._stuck) < 2 else start
         brake = _Brake(start.velocity, self._settings.max_acceleration.copy())
         duration = float(np.max(brake.stop_times))
-        times = self._sample_times(duration, list(brake.stop_times))
+        times = self._sample_times(duration, brake.stop_time_list)
         offset, rate, accel = brake.evaluate(times)
         positions = start.position + offset
         for motor, angle in self._stuck.items():
@@ -1239,18 +1256,26 @@ class MotionPlanner:
         if duration <= 0.0:
             return np.zeros(1)
         count = max(1, int(math.ceil(duration / self._settings.point_period - 1e-9)))
-        uniform = np.linspace(0.0, duration, count + 1)
-        extra = np.asarray([k for k in knots if 1e-3 < k < duration - 1e-3], dtype=float)
-        if extra.size == 0:
-            return uniform
-        times = np.sort(np.concatenate([uniform, extra]))
-        # A point within a millisecond of another adds nothing (keep the ends).
-        keep = np.concatenate([[True], np.diff(times) > 1e-3])
-        keep[-1] = True
-        times = times[keep]
-        if times.size > 2 and times[-1] - times[-2] <= 1e-3:
-            times = np.delete(times, -2)
-        return times
+        # np.linspace(0, duration, count + 1) in plain floats (its arithmetic: i * step,
+        # or i / count * duration when the step underflows; the end exactly): a few tens
+        # of points, where numpy's per-call costs dominate.
+        step = duration / count
+        if step == 0.0:
+            uniform = [i / count * duration for i in range(count)]
+        else:
+            uniform = [i * step for i in range(count)]
+        uniform.append(duration)
+        extra = [float(k) for k in knots if 1e-3 < k < duration - 1e-3]
+        if not extra:
+            return np.array(uniform)
+        merged = sorted(uniform + extra)
+        # A point within a millisecond of the one before adds nothing (keep the ends).
+        last = len(merged) - 1
+        times = [merged[0]]
+        times.extend(merged[k] for k in range(1, len(merged)) if k == last or merged[k] - merged[k - 1] > 1e-3)
+        if len(times) > 2 and times[-1] - times[-2] <= 1e-3:
+            del times[-2]
+        return np.array(times)
 
     def _plan(
         self,
@@ -1281,6 +1306,11 @@ class MotionPlanner:
         last_reason = ""
         laws = [_TimeLaw.fastest(rate, accel, delay=0.0 if overlap else brake_time) for _, overlap in attempts]
         prepared: list[_Samples | None] = [None] * len(attempts)
+        # Most blends are refused at their first point already (the brake decelerates at
+        # the full limit and the path starts accelerating): decide that from the exact
+        # values of that point before building the whole blend. A refused blend's reason
+        # is never shown (the brake-then-go attempt always follows and sets its own).
+        blend_refused = moving and self._refused_at_start(path, laws[0], brake)
         if len(attempts) > 1 and not path.linear and path.solve is not None:
             # The blend is refused more often than not, so the brake-then-go timing usually
             # runs too: solve the samples of both in one IK call (its cost is mostly per
@@ -1290,6 +1320,12 @@ class MotionPlanner:
             first_count = timings[0][1].size
             prepared = [(*timings[0], solved[:first_count]), (*timings[1], solved[first_count:])]
         for (label, overlap), law, samples in zip(attempts, laws, prepared):
+            if label == "blend" and blend_refused:
+                # The full blend would still have been refused for samples off the exact
+                # path; a linear path's samples are always finite.
+                if samples is not None and not np.isfinite(samples[4]).all():
+                    raise CommandRejected("the path leaves the workspace between its validation samples")
+                continue
             trajectory = self._timed(path, law, brake, start, path_start, start_time, brake_time, samples)
             if trajectory is None:
                 raise CommandRejected("the path leaves the workspace between its validation samples")
@@ -1331,6 +1367,43 @@ class MotionPlanner:
             )
         raise CommandRejected(last_reason or "cannot plan the motion")
 
+    def _refused_at_start(self, path: _Path, law: _TimeLaw, brake: _Brake) -> bool:
+        """True when the overlapped (blend) timing ``law`` of ``path`` with ``brake`` is
+        refused by its first trajectory point alone.
+
+        Bit for bit the values that :meth:`_timed` gives the point at ``t = 0`` (where
+        ``s = ds/dt = 0``, ``d^2s/dt^2`` is the law's acceleration and the brake rate is
+        the start velocity) and the ratio :meth:`_limit_ratio` takes of them; a lower
+        bound of the whole trajectory's ratio, so True implies that the full blend is
+        refused. False (build the blend) whenever the law is not a regular one from 0.
+        """
+        if not (law.rate > 0.0 and law.delay == 0.0 and law.ramp > 0.0 and law.duration > 0.0):
+            return False
+        settings = self._settings
+        stuck = self._stuck
+        acceleration = law.acceleration
+        ratio = 0.0
+        for arm, (first, velocity, deceleration, max_velocity, max_acceleration, stop) in enumerate(
+            zip(
+                path.first[0].tolist(),
+                brake.velocity.tolist(),
+                brake.deceleration.tolist(),
+                settings.max_velocity.tolist(),
+                settings.max_acceleration.tolist(),
+                brake.stop_times.tolist(),
+            )
+        ):
+            if arm + 1 in stuck:
+                continue  # its column is zeroed
+            path_accel = first * acceleration
+            if stop > 0.0:
+                signed = math.copysign(deceleration, velocity) if velocity != 0.0 else 0.0
+                rate, accel = velocity, path_accel - signed
+            else:
+                rate, accel = 0.0, path_accel
+            ratio = max(ratio, abs(rate) / max_velocity, abs(accel) / max_acceleration)
+        return ratio > _BLEND_ACCEPT
+
     def _limit_ratio(self, trajectory: Trajectory) -> float:
         """Largest fraction of a velocity limit or sqrt of an acceleration limit used."""
         settings = self._settings
@@ -1344,7 +1417,7 @@ class MotionPlanner:
         """Trajectory times (s, from 0) of ``law`` with ``brake``, and ``s, ds/dt, d^2s/dt^2``
         there."""
         duration = max(law.delay + law.duration, brake_time)
-        times = self._sample_times(duration, law.knots + list(brake.stop_times))
+        times = self._sample_times(duration, law.knots + brake.stop_time_list)
         s, s_rate, s_accel = law.evaluate(times)
         return times, s, s_rate, s_accel
 

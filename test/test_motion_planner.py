@@ -494,3 +494,65 @@ def test_fast_inspection_agrees_with_the_full_checks(pose, offsets, from_start, 
         assert reason is None
         assert clear[0] == pytest.approx(margin, abs=1e-12)
         assert clear[1] == pytest.approx(cond, rel=1e-9)
+
+
+# The plain-float time law, sample times and blend pre-check agree with the array code
+# ----------------------------------------------------------------------------------------
+
+
+def _vector_law(law, t):
+    """The vectorised time law that the plain-float one replaces."""
+    tau = np.clip(t - law.delay, 0.0, law.duration)
+    a, v, ramp = law.acceleration, law.rate, law.ramp
+    in_ramp, in_decel = tau < ramp, tau > ramp + law.cruise
+    back = law.duration - tau
+    s = np.where(in_ramp, 0.5 * a * tau**2, np.where(in_decel, 1.0 - 0.5 * a * back**2, 0.5 * a * ramp**2 + v * (tau - ramp)))
+    rate = np.where(in_ramp, a * tau, np.where(in_decel, a * back, v))
+    accel = np.where(in_ramp, a, np.where(in_decel, -a, 0.0))
+    before, after = t < law.delay, t - law.delay >= law.duration
+    return np.where(before, 0.0, np.where(after, 1.0, s)), np.where(before | after, 0.0, rate), np.where(before | after, 0.0, accel)
+
+
+@DERANDOMIZED
+@given(st.floats(0.01, 50.0), st.floats(0.01, 500.0), st.floats(0.0, 2.0), st.lists(st.floats(-1.0, 5.0), max_size=4))
+def test_time_law_and_sample_times_equal_the_array_code(rate, acceleration, delay, knots):
+    from canfield_ros.motion_planner import _TimeLaw
+
+    planner = MotionPlanner(make_settings())
+    law = _TimeLaw.fastest(rate, acceleration, delay)
+    duration = law.delay + law.duration
+    times = planner._sample_times(duration, law.knots + knots)
+    # np.linspace plus the knots, deduplicated as the array code did.
+    count = max(1, int(math.ceil(duration / planner.settings.point_period - 1e-9)))
+    expected = np.sort(np.concatenate([np.linspace(0.0, duration, count + 1),
+                                       [k for k in law.knots + knots if 1e-3 < k < duration - 1e-3]]))
+    keep = np.concatenate([[True], np.diff(expected) > 1e-3])
+    keep[-1] = True
+    expected = expected[keep]
+    if expected.size > 2 and expected[-1] - expected[-2] <= 1e-3:
+        expected = np.delete(expected, -2)
+    np.testing.assert_array_equal(times, expected)
+    for got, want in zip(law.evaluate(times), _vector_law(law, times)):
+        np.testing.assert_array_equal(got, want)
+
+
+@DERANDOMIZED
+@given(reachable_pointing, reachable_pointing, st.floats(0.05, 0.95))
+def test_blend_refused_at_start_implies_the_full_blend_is_refused(first, second, fraction):
+    from canfield_ros.motion_planner import _BLEND_ACCEPT, _Brake, _TimeLaw
+
+    planner = MotionPlanner(make_settings())
+    plan = planner.plan_pointing(at_rest(), first, 0.0)
+    state = plan.trajectory.state_at(fraction * plan.trajectory.duration)
+    brake = _Brake(state.velocity, AMAX)
+    path_start = state.position + brake.travel
+    try:
+        path = planner._pointing_path(path_start, direction_from_tilt_azimuth(*second[:2]), second[2], None)
+    except CommandRejected:
+        return
+    rate, accel = path.rate_caps(planner.settings, 1.0)
+    law = _TimeLaw.fastest(rate, accel)
+    brake_time = float(np.max(brake.stop_times))
+    blend = planner._timed(path, law, brake, state, path_start, 0.0, brake_time)
+    if planner._refused_at_start(path, law, brake):
+        assert blend is None or planner._limit_ratio(blend) > _BLEND_ACCEPT
