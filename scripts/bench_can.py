@@ -14,8 +14,9 @@ node, and measures
 - **command → RPDO latency**: from a command accepted by the master (``submit_target``)
   to the first RPDO that carries it, p50 and p99; with ``--ros`` (inside the network
   namespace) also from a ``joint_command`` published by another ROS node to that RPDO on
-  the bus, through a ``CanBridgeNode`` in this process, and from the command's reception
-  by the bridge's middleware (message info) to that RPDO;
+  the bus, through a ``CanBridgeNode`` in this process (the simulated drives in their own
+  process on udp_multicast, as hardware would be), and from the command's reception by
+  the bridge's middleware (message info) to that RPDO;
 - **frames per second** on the bus against the ~8,000 frames/s of a 1 Mbit/s bus, and
   the bus load from worst-case frame lengths.
 
@@ -267,12 +268,21 @@ def run_ros_latency(rate: float, commands: int, rng: np.random.Generator) -> dic
     from canfield_ros.can_bridge import CanBridgeNode
 
     period = 1.0 / rate
+    from canfield_ros.can_bus import open_bus
+
     channel = f'bench-{uuid.uuid4().hex[:8]}'
+    # The drives in their own process, as hardware would be: on udp_multicast the bridge's
+    # process holds only the bridge (and this probe, which publishes without spinning).
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    sim = subprocess.Popen([sys.executable, '-c', SIMULATOR, channel, '120'],
+                           stdout=subprocess.PIPE, text=True, env=env)
+    if sim.stdout.readline().strip() != 'ready':
+        raise RuntimeError('the simulator process did not start')
     context = Context()
     rclpy.init(context=context)
-    sim = DriveSimulator(interface='virtual', channel=channel).start()
-    recorder = can.Bus(interface='virtual', channel=channel)
+    recorder = open_bus('udp_multicast', channel)
     bridge = CanBridgeNode(context=context, parameter_overrides=[
+        Parameter('can_interface', value='udp_multicast'),
         Parameter('can_channel', value=channel), Parameter('sync_period', value=period),
         Parameter('max_acceleration', value=[1000.0] * 3),
         Parameter('sync_thread_priority', value=SYNC_PRIORITY)])
@@ -280,7 +290,6 @@ def run_ros_latency(rate: float, commands: int, rng: np.random.Generator) -> dic
     publisher = probe.create_publisher(JointState, 'joint_command', 10)
     executor = MultiThreadedExecutor(num_threads=4, context=context)
     executor.add_node(bridge)
-    executor.add_node(probe)
     import threading
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()
@@ -322,7 +331,8 @@ def run_ros_latency(rate: float, commands: int, rng: np.random.Generator) -> dic
         executor.shutdown(timeout_sec=2.0)
         bridge.destroy_node()
         probe.destroy_node()
-        sim.stop()
+        sim.terminate()
+        sim.wait(timeout=10)
         recorder.shutdown()
         context.try_shutdown()
     return {'rate': rate, 'count': len(latencies),
@@ -340,6 +350,8 @@ def main(argv: list[str] | None = None) -> int:
                         help='skip the udp_multicast runs')
     parser.add_argument('--ros', action='store_true',
                         help='also measure joint_command → RPDO through a CanBridgeNode')
+    parser.add_argument('--ros-commands', type=int, default=400,
+                        help='joint_command messages per --ros rate (default 400)')
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--sync-priority', type=int, default=0, choices=range(0, 100),
                         metavar='0..99',
@@ -386,7 +398,7 @@ def main(argv: list[str] | None = None) -> int:
           f'{per_cycle_bits * 1000 / BITRATE * 100:.0f} % of 1 Mbit/s at 1 kHz.')
     if args.ros:
         for rate in (100.0, 1000.0):
-            r = run_ros_latency(rate, 150, rng)
+            r = run_ros_latency(rate, args.ros_commands, rng)
             print(f'joint_command -> RPDO on the bus at {rate:.0f} Hz ({r["count"]} commands): '
                   f'p50 {r["ros"][0]:.3f} ms, p99 {r["ros"][1]:.3f} ms '
                   f'(target <= {1e3 / rate + 2:.1f} ms); received by the bridge -> RPDO p50 '
