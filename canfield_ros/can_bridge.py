@@ -72,7 +72,7 @@ Examples
 
     ros2 run canfield_ros can_bridge --ros-args --params-file config/can_bridge.yaml \\
         --params-file config/drives.yaml --params-file config/geometry.yaml
-    ros2 service call /canfield/can_bridge/enable std_srvs/srv/Trigger
+    ros2 service call /canfield/enable std_srvs/srv/Trigger
     ros2 topic pub --once /canfield/joint_command sensor_msgs/msg/JointState \\
         "{name: [theta1, theta2, theta3], position: [1.6, 1.6, 1.6]}"
     ros2 topic echo /diagnostics
@@ -85,13 +85,13 @@ import math
 import threading
 import time
 from collections.abc import Sequence
-from typing import Any, Callable, Mapping
+from typing import Any, Mapping
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.task import Future
+from rclpy.executors import MultiThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -366,9 +366,8 @@ class CanBridgeNode(Node):
                                  TRAJECTORY_QOS, callback_group=commands)
         self.create_subscription(JointState, 'joint_command', self._on_joint_command,
                                  TRAJECTORY_QOS, callback_group=commands)
-        # Services wait for the SYNC thread in a thread of their own (awaited, see
-        # _off_executor), so they never hold up each other, the command subscriptions or
-        # the diagnostics timer, with any executor.
+        # Services wait for the SYNC thread; reentrant so they never hold up each other,
+        # the command subscriptions or the diagnostics timer in a multi-threaded executor.
         services = ReentrantCallbackGroup()
         for name, handler in (('enable', self._on_enable), ('disable', self._on_disable),
                               ('halt', self._on_halt), ('recover', self._on_recover)):
@@ -506,33 +505,9 @@ class CanBridgeNode(Node):
             self._reject('joint_trajectory', str(error))
 
     # ================================================================== services
-    def _off_executor(self, work: Callable[[], Any]) -> Future:
-        """Run ``work`` in a thread of its own; the returned future completes with its result.
-
-        The services wait for the SYNC thread for up to ``state_change_timeout``; awaiting
-        this future instead keeps a single-threaded executor serving commands and
-        diagnostics meanwhile.
-        """
-        future = Future(executor=self.executor)
-        # A done callback makes the future schedule it on the executor when it completes,
-        # which wakes the executor to resume the awaiting service.
-        future.add_done_callback(lambda _: None)
-
-        def run() -> None:
-            try:
-                result = work()
-            except Exception as error:  # noqa: BLE001 - handed to the awaiting service
-                future.set_exception(error)
-            else:
-                future.set_result(result)
-
-        threading.Thread(target=run, name='can_bridge service', daemon=True).start()
-        return future
-
-    async def _service(self, name: str, call: Any, response: Trigger.Response
-                       ) -> Trigger.Response:
+    def _service(self, name: str, call: Any, response: Trigger.Response) -> Trigger.Response:
         timeout = float(self._values['state_change_timeout'])
-        outcome = await self._off_executor(lambda: call(timeout))
+        outcome = call(timeout)
         response.success = outcome.success
         response.message = outcome.message
         # rclpy ties the severity to the call site, so one call per severity.
@@ -542,21 +517,21 @@ class CanBridgeNode(Node):
             self.get_logger().error(f'{name}: {outcome.message}')
         return response
 
-    async def _on_enable(self, request: Trigger.Request, response: Trigger.Response
+    def _on_enable(self, request: Trigger.Request, response: Trigger.Response
                    ) -> Trigger.Response:
-        return await self._service('enable', self.master.enable, response)
+        return self._service('enable', self.master.enable, response)
 
-    async def _on_disable(self, request: Trigger.Request, response: Trigger.Response
+    def _on_disable(self, request: Trigger.Request, response: Trigger.Response
                     ) -> Trigger.Response:
-        return await self._service('disable', self.master.disable, response)
+        return self._service('disable', self.master.disable, response)
 
-    async def _on_halt(self, request: Trigger.Request, response: Trigger.Response
+    def _on_halt(self, request: Trigger.Request, response: Trigger.Response
                  ) -> Trigger.Response:
-        return await self._service('halt', self.master.halt, response)
+        return self._service('halt', self.master.halt, response)
 
-    async def _on_recover(self, request: Trigger.Request, response: Trigger.Response
+    def _on_recover(self, request: Trigger.Request, response: Trigger.Response
                     ) -> Trigger.Response:
-        return await self._service('recover', self.master.recover, response)
+        return self._service('recover', self.master.recover, response)
 
     # ================================================================== publishing
     def _publish_loop(self) -> None:
@@ -733,9 +708,8 @@ def main(args: list[str] | None = None) -> None:
     # Everything built before spinning lives as long as the process: gc.freeze keeps it
     # out of the cyclic garbage collector, whose full passes would otherwise stall the
     # SYNC thread for tens of milliseconds.
-    # Single-threaded: rclpy's multi-threaded executor adds milliseconds to every command
-    # (command received -> RPDO at 100 Hz, bench_can --ros: p99 16.8 ms against 11.7 ms).
-    run_node(CanBridgeNode, args, before_spin=lambda node: gc.freeze())
+    run_node(CanBridgeNode, args, make_executor=lambda: MultiThreadedExecutor(num_threads=4),
+             before_spin=lambda node: gc.freeze())
 
 if __name__ == '__main__':
     main()

@@ -197,10 +197,10 @@ class Harness:
     """Simulator, bridge, probe node and frame recorder on one virtual channel."""
 
     def __init__(self, context: Any, overrides: dict[str, Any] | None = None,
-                 bus_factory: Callable | None = None, single_threaded: bool = False) -> None:
+                 bus_factory: Callable | None = None) -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+        from rclpy.executors import MultiThreadedExecutor
         from rclpy.qos import qos_profile_sensor_data
         from sensor_msgs.msg import JointState
         from std_srvs.srv import Trigger
@@ -216,10 +216,7 @@ class Harness:
                           **(overrides or {})}
         self.bus_factory = bus_factory
         self.bridge = None
-        # can_bridge's main() spins a single-threaded executor; the composed system
-        # (bringup) a multi-threaded one.
-        self.executor = (SingleThreadedExecutor(context=context) if single_threaded
-                         else MultiThreadedExecutor(num_threads=4, context=context))
+        self.executor = MultiThreadedExecutor(num_threads=4, context=context)
         self.probe = rclpy.create_node('probe', namespace='/canfield', context=context)
         self.lock = threading.Lock()
         self.joint_states: list[Any] = []
@@ -464,26 +461,6 @@ def test_blockage_raises_following_error_and_error_diagnostics_then_recover(harn
     h.wait_for(lambda: all(h.level(f'motor{i}') == 0 for i in (1, 2, 3)), 2.0, 'all OK')
     h.command([2.2, 2.2, 2.2])
     h.wait_for(lambda: np.allclose(h.measured(), 2.2, atol=0.002), 3.0, 'follow again')
-
-
-def test_a_waiting_service_does_not_hold_up_a_single_threaded_executor(make_harness):
-    # One drive without power: enable waits its whole state_change_timeout, in a thread of
-    # its own, while the one executor thread goes on publishing diagnostics.
-    h = make_harness(overrides={'state_change_timeout': 1.5}, single_threaded=True)
-    h.wait_for(lambda: h.level('motor1') is not None, 5.0, 'first diagnostics')
-    h.sim.drive(2).power_loss()
-    with h.lock:
-        before = len(h.diagnostic_history)
-    started = time.monotonic()
-    response = h.call('enable', timeout=5.0)
-    waited = time.monotonic() - started
-    with h.lock:
-        during = len(h.diagnostic_history) - before
-    assert not response.success and 'node 2' in response.message, response.message
-    assert waited >= 1.4, f'enable answered after {waited:.2f} s, before its time-out'
-    # diagnostics_period 0.1 s, several statuses each: far more than one per 0.25 s.
-    assert during >= 6, f'only {during} diagnostics while enable waited {waited:.2f} s'
-    h.sim.drive(2).reboot()
 
 
 def test_heartbeat_loss_goes_stale_then_error_within_the_timeouts(make_harness):
