@@ -72,7 +72,7 @@ Examples
 
     ros2 run canfield_ros can_bridge --ros-args --params-file config/can_bridge.yaml \\
         --params-file config/drives.yaml --params-file config/geometry.yaml
-    ros2 service call /canfield/enable std_srvs/srv/Trigger
+    ros2 service call /canfield/can_bridge/enable std_srvs/srv/Trigger
     ros2 topic pub --once /canfield/joint_command sensor_msgs/msg/JointState \\
         "{name: [theta1, theta2, theta3], position: [1.6, 1.6, 1.6]}"
     ros2 topic echo /diagnostics
