@@ -91,7 +91,6 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -100,7 +99,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from canfield_ros import canopen_protocol as cp
-from canfield_ros.runner import run_node
+from canfield_ros.runner import ServiceWorkerExecutor, run_node
 from canfield_ros.parameters import parameter_descriptor
 from canfield_ros.qos import DIAGNOSTICS_QOS, FEEDBACK_QOS, TRAJECTORY_QOS
 from canfield_ros.bridge_master import (BAD_FRAME_KINDS, BridgeMaster, BusSnapshot, BusState,
@@ -367,7 +366,8 @@ class CanBridgeNode(Node):
         self.create_subscription(JointState, 'joint_command', self._on_joint_command,
                                  TRAJECTORY_QOS, callback_group=commands)
         # Services wait for the SYNC thread; reentrant so they never hold up each other,
-        # the command subscriptions or the diagnostics timer in a multi-threaded executor.
+        # the command subscriptions or the diagnostics timer (main() runs them in worker
+        # threads: ServiceWorkerExecutor).
         services = ReentrantCallbackGroup()
         for name, handler in (('enable', self._on_enable), ('disable', self._on_disable),
                               ('halt', self._on_halt), ('recover', self._on_recover)):
@@ -708,7 +708,10 @@ def main(args: list[str] | None = None) -> None:
     # Everything built before spinning lives as long as the process: gc.freeze keeps it
     # out of the cyclic garbage collector, whose full passes would otherwise stall the
     # SYNC thread for tens of milliseconds.
-    run_node(CanBridgeNode, args, make_executor=lambda: MultiThreadedExecutor(num_threads=4),
+    # Services wait for the SYNC thread: they run in worker threads, everything else in the
+    # spinning thread (rclpy's MultiThreadedExecutor made command -> RPDO p99 at 100 Hz
+    # 16.8 ms against 11.7 ms, bench_can --ros).
+    run_node(CanBridgeNode, args, make_executor=ServiceWorkerExecutor,
              before_spin=lambda node: gc.freeze())
 
 if __name__ == '__main__':

@@ -261,7 +261,7 @@ def run_ros_latency(rate: float, commands: int, rng: np.random.Generator) -> dic
     import can
     import rclpy
     from rclpy.context import Context
-    from rclpy.executors import MultiThreadedExecutor
+    from canfield_ros.runner import ServiceWorkerExecutor
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import JointState
 
@@ -288,7 +288,7 @@ def run_ros_latency(rate: float, commands: int, rng: np.random.Generator) -> dic
         Parameter('sync_thread_priority', value=SYNC_PRIORITY)])
     probe = rclpy.create_node('bench_probe', namespace='/canfield', context=context)
     publisher = probe.create_publisher(JointState, 'joint_command', 10)
-    executor = MultiThreadedExecutor(num_threads=4, context=context)
+    executor = ServiceWorkerExecutor(context=context)   # as can_bridge's main() spins it
     executor.add_node(bridge)
     import threading
     spinner = threading.Thread(target=executor.spin, daemon=True)

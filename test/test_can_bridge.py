@@ -197,10 +197,12 @@ class Harness:
     """Simulator, bridge, probe node and frame recorder on one virtual channel."""
 
     def __init__(self, context: Any, overrides: dict[str, Any] | None = None,
-                 bus_factory: Callable | None = None) -> None:
+                 bus_factory: Callable | None = None, as_main: bool = False) -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import MultiThreadedExecutor
+
+        from canfield_ros.runner import ServiceWorkerExecutor
         from rclpy.qos import qos_profile_sensor_data
         from sensor_msgs.msg import JointState
         from std_srvs.srv import Trigger
@@ -216,7 +218,9 @@ class Harness:
                           **(overrides or {})}
         self.bus_factory = bus_factory
         self.bridge = None
-        self.executor = MultiThreadedExecutor(num_threads=4, context=context)
+        # as_main: the executor of can_bridge's main(); otherwise the composed system's kind.
+        self.executor = (ServiceWorkerExecutor(context=context) if as_main
+                         else MultiThreadedExecutor(num_threads=4, context=context))
         self.probe = rclpy.create_node('probe', namespace='/canfield', context=context)
         self.lock = threading.Lock()
         self.joint_states: list[Any] = []
@@ -461,6 +465,37 @@ def test_blockage_raises_following_error_and_error_diagnostics_then_recover(harn
     h.wait_for(lambda: all(h.level(f'motor{i}') == 0 for i in (1, 2, 3)), 2.0, 'all OK')
     h.command([2.2, 2.2, 2.2])
     h.wait_for(lambda: np.allclose(h.measured(), 2.2, atol=0.002), 3.0, 'follow again')
+
+
+def test_a_waiting_service_holds_up_neither_diagnostics_nor_commands(make_harness):
+    # One drive without power: enable waits its whole state_change_timeout in a service
+    # worker, while the spinning thread goes on with diagnostics and commands.
+    from std_srvs.srv import Trigger
+
+    h = make_harness(overrides={'state_change_timeout': 1.5}, as_main=True)
+    h.wait_for(lambda: h.level('motor1') is not None, 5.0, 'first diagnostics')
+    h.sim.drive(2).power_loss()
+    with h.lock:
+        before = len(h.diagnostic_history)
+    rejected = h.bridge.master.bus_snapshot().rejected_commands
+    client = h.clients['enable']
+    assert client.wait_for_service(timeout_sec=5.0)
+    started = time.monotonic()
+    future = client.call_async(Trigger.Request())
+    time.sleep(0.3)
+    h.command([2.0, 2.0])   # a bad command: taken and refused meanwhile
+    h.wait_for(lambda: h.bridge.master.bus_snapshot().rejected_commands > rejected, 1.0,
+               'the command subscription served while enable waits')
+    assert not future.done(), 'enable should still be waiting for the unpowered drive'
+    h.wait_for(future.done, 5.0, 'enable answer')
+    waited = time.monotonic() - started
+    with h.lock:
+        during = len(h.diagnostic_history) - before
+    response = future.result()
+    assert not response.success and 'node 2' in response.message, response.message
+    assert waited >= 1.4, f'enable answered after {waited:.2f} s, before its time-out'
+    # diagnostics_period 0.1 s, several statuses each: far more than one per 0.25 s.
+    assert during >= 6, f'only {during} diagnostics while enable waited {waited:.2f} s'
 
 
 def test_heartbeat_loss_goes_stale_then_error_within_the_timeouts(make_harness):
