@@ -417,6 +417,12 @@ class _Drive:
                 and self.cia402_state is cp.Cia402State.OPERATION_ENABLED)
 
 
+def _latency_start(received_at: float | None, now: float) -> float:
+    """Start of a command's command -> RPDO latency: when it reached the process (None:
+    ``now``), never later than ``now`` (both :func:`time.monotonic`)."""
+    return now if received_at is None else min(received_at, now)
+
+
 @dataclass
 class _Request:
     kind: str
@@ -908,7 +914,7 @@ class BridgeMaster:
         ValueError
             Rejected (the reason is in the message); the previous goal stays.
         """
-        received = time.monotonic() if received_at is None else min(received_at, time.monotonic())
+        received = _latency_start(received_at, time.monotonic())
         try:
             with self._lock:
                 self._check_accepting()
@@ -956,8 +962,7 @@ class BridgeMaster:
                 trajectory = make_trajectory(start, times, positions, velocities,
                                              self._stream.limits)
                 streamed = self._stream.set_trajectory(trajectory, received)
-                self._pending_command_time = (received if received_at is None
-                                              else min(received_at, received))
+                self._pending_command_time = _latency_start(received_at, received)
             return streamed
         except ValueError:
             self._rejected_commands += 1

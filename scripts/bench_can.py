@@ -185,6 +185,20 @@ def lone_thread_floor(rate: float, cycles: int) -> dict:
             'latency': np.full(2, np.nan), 'frames_per_s': 0.0, 'cycle_p99_ms': float('nan')}
 
 
+def master_figures(master: BridgeMaster, setup: str, rate: float, elapsed: float,
+                   frames: int) -> dict:
+    """The figures of one run that the master itself measured (call before stopping it)."""
+    intervals = master.sync_intervals()
+    return {
+        'setup': setup + scheduling_label(master), 'rate': rate, 'cycles': len(intervals),
+        'missed': master.bus_snapshot().missed_syncs,
+        'jitter': jitter_stats(intervals, 1.0 / rate),
+        'latency': np.percentile(master.command_latencies(), [50, 99]) * 1e3,
+        'frames_per_s': frames / elapsed,
+        'cycle_p99_ms': float(np.percentile(master.cycle_durations(), 99) * 1e3),
+    }
+
+
 def run_in_process(rate: float, cycles: int, rng: np.random.Generator) -> dict:
     period = 1.0 / rate
     channel = f'bench-{uuid.uuid4().hex[:8]}'
@@ -194,16 +208,7 @@ def run_in_process(rate: float, cycles: int, rng: np.random.Generator) -> dict:
     try:
         time.sleep(0.3)
         elapsed, frames = exercise(master, cycles, period, rng)
-        intervals = master.sync_intervals()
-        bits_tx, bits_rx = master.traffic_bits()
-        result = {
-            'setup': 'one process, virtual' + scheduling_label(master), 'rate': rate, 'cycles': len(intervals),
-            'missed': master.bus_snapshot().missed_syncs,
-            'jitter': jitter_stats(intervals, period),
-            'latency': np.percentile(master.command_latencies(), [50, 99]) * 1e3,
-            'frames_per_s': frames / elapsed,
-            'cycle_p99_ms': float(np.percentile(master.cycle_durations(), 99) * 1e3),
-        }
+        result = master_figures(master, 'one process, virtual', rate, elapsed, frames)
     finally:
         master.stop()
         sim.stop()
@@ -230,11 +235,7 @@ def run_multiprocess(rate: float, cycles: int, rng: np.random.Generator) -> dict
         try:
             time.sleep(0.5)
             elapsed, frames = exercise(master, cycles, period, rng)
-            intervals = master.sync_intervals()
-            missed = master.bus_snapshot().missed_syncs
-            latency = np.percentile(master.command_latencies(), [50, 99]) * 1e3
-            cycle_p99 = float(np.percentile(master.cycle_durations(), 99) * 1e3)
-            label = scheduling_label(master)
+            result = master_figures(master, 'processes, udp_multicast', rate, elapsed, frames)
         finally:
             master.stop()
         listener.wait(timeout=duration + 30)
@@ -243,12 +244,8 @@ def run_multiprocess(rate: float, cycles: int, rng: np.random.Generator) -> dict
     stamps = np.array(received['sync'])
     remote = np.diff(stamps)
     remote = remote[remote < 5 * period]   # drop the gap before/after the run
-    return {
-        'setup': 'processes, udp_multicast' + label, 'rate': rate, 'cycles': len(intervals),
-        'missed': missed, 'jitter': jitter_stats(intervals, period),
-        'remote_jitter': jitter_stats(remote[-len(intervals):], period),
-        'latency': latency, 'frames_per_s': frames / elapsed, 'cycle_p99_ms': cycle_p99,
-    }
+    result['remote_jitter'] = jitter_stats(remote[-result['cycles']:], period)
+    return result
 
 
 def rpdo_angle(msg) -> float:
