@@ -22,6 +22,10 @@ Rules
   :func:`make_trajectory`): NaN, inf, wrong shapes, positions outside the motor limits
   and non-increasing times raise ValueError naming the bad value, and the stream keeps
   its last good goal.
+- The work of one command is bounded: a trajectory has at most
+  :data:`MAX_TRAJECTORY_POINTS` points over at most :data:`MAX_TRAJECTORY_DURATION`, and
+  Hermite velocities at most ``max_velocity``; anything larger is refused before it costs
+  more than its size check. Messages name the problem, never the whole payload.
 - :meth:`SetpointStream.halt` drops the goal and brakes to a stop under the acceleration
   limit; until :meth:`SetpointStream.reset` the stream refuses new goals.
 """
@@ -35,7 +39,8 @@ import numpy as np
 import numpy.typing as npt
 
 __all__ = [
-    'JOINT_NAMES', 'NUM_MOTORS',
+    'JOINT_NAMES', 'NUM_MOTORS', 'MAX_TRAJECTORY_POINTS', 'MAX_TRAJECTORY_DURATION',
+    'VELOCITY_TOLERANCE',
     'MotionLimits', 'Trajectory', 'SetpointStream',
     'validate_positions', 'make_trajectory', 'order_by_joint_names', 'braking_velocity',
 ]
@@ -44,16 +49,28 @@ __all__ = [
 JOINT_NAMES: tuple[str, str, str] = ('theta1', 'theta2', 'theta3')
 NUM_MOTORS = 3
 
+#: Most points one trajectory may have. Bounds the work one message costs the bridge
+#: (its validation runs under the lock of the SYNC thread): 5000 points are 100 s of
+#: motion at the controller's 20 ms point period.
+MAX_TRAJECTORY_POINTS = 5000
+
+#: Longest trajectory accepted, from ``time_from_start`` 0 to the last point (s).
+MAX_TRAJECTORY_DURATION = 600.0
+
+#: Relative round-off allowed on a Hermite velocity at the limit (a planner that times a
+#: motion at exactly ``max_velocity`` may land a few ulps above it).
+VELOCITY_TOLERANCE = 1e-6
+
 
 def _as_vector(name: str, value: npt.ArrayLike, length: int = NUM_MOTORS) -> np.ndarray:
     """Return ``value`` as a finite float vector of ``length`` or raise ValueError."""
     try:
         vector = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ValueError(f'{name} = {value!r} is not a sequence of numbers') from None
+        raise ValueError(f'{name} is not a sequence of numbers '
+                         f'({type(value).__name__})') from None
     if vector.shape != (length,):
-        raise ValueError(f'{name} must have {length} values, got shape {vector.shape}: '
-                         f'{value!r}')
+        raise ValueError(f'{name} must have {length} values, got shape {vector.shape}')
     if not np.all(np.isfinite(vector)):
         raise ValueError(f'{name} = {vector.tolist()} is not finite')
     return vector
@@ -222,20 +239,37 @@ class Trajectory:
         return h00 * p0 + h10 * h * v0 + h01 * p1 + h11 * h * v1
 
 
+def _describe_values(values: np.ndarray, limit: int = 4) -> str:
+    """At most ``limit`` values of an array and its size: a message must not echo a payload."""
+    flat = np.asarray(values, dtype=np.float64).reshape(-1)
+    shown = ', '.join(f'{v:.6g}' for v in flat[:limit].tolist())
+    more = f', ... ({flat.size} values)' if flat.size > limit else ''
+    return f'[{shown}{more}]'
+
+
 def make_trajectory(start_time: float, times: npt.ArrayLike, positions: npt.ArrayLike,
                     velocities: npt.ArrayLike | None, limits: MotionLimits) -> Trajectory:
     """Validate a trajectory given in stream order.
+
+    The work is bounded by the size limits, checked first: at most
+    :data:`MAX_TRAJECTORY_POINTS` points spanning at most :data:`MAX_TRAJECTORY_DURATION`,
+    every check vectorised (the bridge calls this under the lock its SYNC thread takes).
+    Error messages name the problem and at most a few values, never the whole payload.
 
     Parameters
     ----------
     start_time : float
         Stream-clock time (s) of ``times`` = 0.
     times : array_like, shape (N,)
-        Times from start, seconds: finite, ``>= 0``, strictly increasing.
+        Times from start, seconds: finite, ``>= 0``, strictly increasing, the last at
+        most :data:`MAX_TRAJECTORY_DURATION`; ``1 <= N <= MAX_TRAJECTORY_POINTS``.
     positions : array_like, shape (N, 3)
         θ_i per point, radians, inside the motor limits.
     velocities : array_like, shape (N, 3), or None
-        dθ_i/dt per point (rad/s), or None for linear interpolation.
+        dθ_i/dt per point (rad/s), finite and at most ``limits.max_velocity`` in
+        magnitude (relative round-off :data:`VELOCITY_TOLERANCE`), or None for linear
+        interpolation. A Hermite velocity above the limit would swing the sampled path
+        away from its points.
     limits : MotionLimits
         Motor limits every point must respect.
 
@@ -246,11 +280,22 @@ def make_trajectory(start_time: float, times: npt.ArrayLike, positions: npt.Arra
     Raises
     ------
     ValueError
-        Naming the bad value: empty, wrong shapes, NaN/inf, negative or non-increasing
-        times, or a point outside the motor limits.
+        Naming the bad value: empty or too many points, wrong shapes, NaN/inf, negative
+        or non-increasing times, too long, a point outside the motor limits, a velocity
+        above the limit.
     """
     if not math.isfinite(start_time):
         raise ValueError(f'trajectory start time {start_time!r} is not finite')
+    for name, value in (('times', times), ('positions', positions), ('velocities', velocities)):
+        # Refuse an oversized payload before converting it (the conversion alone grows
+        # with the message).
+        try:
+            size = len(value)  # type: ignore[arg-type]
+        except TypeError:
+            continue
+        if size > MAX_TRAJECTORY_POINTS:
+            raise ValueError(f'trajectory has {size} points ({name}): more than '
+                             f'MAX_TRAJECTORY_POINTS = {MAX_TRAJECTORY_POINTS}')
     try:
         times_array = np.asarray(times, dtype=np.float64)
         positions_array = np.asarray(positions, dtype=np.float64)
@@ -260,11 +305,17 @@ def make_trajectory(start_time: float, times: npt.ArrayLike, positions: npt.Arra
         raise ValueError(f'trajectory needs at least one point, got times shape '
                          f'{times_array.shape}')
     count = times_array.size
+    if count > MAX_TRAJECTORY_POINTS:
+        raise ValueError(f'trajectory has {count} points: more than MAX_TRAJECTORY_POINTS = '
+                         f'{MAX_TRAJECTORY_POINTS}')
     if positions_array.shape != (count, NUM_MOTORS):
         raise ValueError(f'trajectory positions must have shape ({count}, {NUM_MOTORS}), '
                          f'got {positions_array.shape}')
-    if not np.all(np.isfinite(times_array)):
-        raise ValueError(f'trajectory time_from_start {times_array.tolist()} is not finite')
+    finite_times = np.isfinite(times_array)
+    if not finite_times.all():
+        k = int(np.flatnonzero(~finite_times)[0])
+        raise ValueError(f'trajectory time_from_start of point {k} = {times_array[k]!r} is '
+                         'not finite')
     if times_array[0] < 0.0:
         raise ValueError(f'trajectory time_from_start[0] = {times_array[0]} is negative')
     steps = np.diff(times_array)
@@ -272,8 +323,24 @@ def make_trajectory(start_time: float, times: npt.ArrayLike, positions: npt.Arra
         k = int(np.flatnonzero(steps <= 0.0)[0])
         raise ValueError(f'trajectory times must increase strictly: point {k + 1} at '
                          f'{times_array[k + 1]} s follows point {k} at {times_array[k]} s')
-    for k in range(count):
-        validate_positions(positions_array[k], limits, name=f'trajectory point {k} position')
+    if times_array[-1] > MAX_TRAJECTORY_DURATION:
+        raise ValueError(f'trajectory lasts {times_array[-1]:.6g} s: longer than '
+                         f'MAX_TRAJECTORY_DURATION = {MAX_TRAJECTORY_DURATION:g} s')
+    finite_positions = np.isfinite(positions_array)
+    if not finite_positions.all():
+        k = int(np.flatnonzero(~finite_positions.all(axis=1))[0])
+        raise ValueError(f'trajectory point {k} position = '
+                         f'{_describe_values(positions_array[k])} is not finite')
+    outside = (positions_array < limits.lower) | (positions_array > limits.upper)
+    if outside.any():
+        rows = np.flatnonzero(outside.any(axis=1))
+        k = int(rows[0])
+        bad = ', '.join(f'{JOINT_NAMES[i]} = {positions_array[k, i]:.6g} rad not in '
+                        f'[{limits.lower[i]:.6g}, {limits.upper[i]:.6g}]'
+                        for i in np.flatnonzero(outside[k]))
+        also = f' ({rows.size} points outside)' if rows.size > 1 else ''
+        raise ValueError(f'trajectory point {k} position outside the motor limits: '
+                         f'{bad}{also}')
     velocities_array = None
     if velocities is not None:
         try:
@@ -283,8 +350,18 @@ def make_trajectory(start_time: float, times: npt.ArrayLike, positions: npt.Arra
         if velocities_array.shape != (count, NUM_MOTORS):
             raise ValueError(f'trajectory velocities must have shape ({count}, {NUM_MOTORS}), '
                              f'got {velocities_array.shape}')
-        if not np.all(np.isfinite(velocities_array)):
-            raise ValueError(f'trajectory velocities {velocities_array.tolist()} are not finite')
+        finite_velocities = np.isfinite(velocities_array)
+        if not finite_velocities.all():
+            k = int(np.flatnonzero(~finite_velocities.all(axis=1))[0])
+            raise ValueError(f'trajectory point {k} velocity = '
+                             f'{_describe_values(velocities_array[k])} is not finite')
+        allowed = limits.max_velocity * (1.0 + VELOCITY_TOLERANCE)
+        fast = np.abs(velocities_array) > allowed
+        if fast.any():
+            k, i = (int(x) for x in np.argwhere(fast)[0])
+            raise ValueError(f'trajectory point {k} velocity of {JOINT_NAMES[i]} = '
+                             f'{velocities_array[k, i]:.6g} rad/s exceeds max_velocity = '
+                             f'{limits.max_velocity[i]:.6g} rad/s')
     for array in (times_array, positions_array, velocities_array):
         if array is not None:
             array.setflags(write=False)

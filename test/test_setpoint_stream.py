@@ -299,6 +299,13 @@ def test_limits_are_never_exceeded(limits, sequence, period):
             _, kind, value, velocity = pending.pop(0)
             if kind == 'target':
                 stream.set_target(value)
+            elif velocity is not None and np.any(np.abs(velocity) > limits.max_velocity):
+                # A Hermite velocity above the limit is refused (it would swing the
+                # sampled goal off its points); the stream keeps its goal.
+                goal = stream.goal_position
+                with pytest.raises(ValueError, match='exceeds max_velocity'):
+                    make_trajectory(t, value[0], value[1], velocity, limits)
+                np.testing.assert_array_equal(stream.goal_position, goal)
             else:
                 stream.set_trajectory(make_trajectory(t, value[0], value[1], velocity, limits), t)
         p, v = stream.step(t)
