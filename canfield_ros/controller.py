@@ -77,6 +77,9 @@ from canfield_ros.kinematics import (
 )
 from canfield_ros.motion_planner import (
     JOINT_NAMES,
+    MAX_JOINT_ACCELERATION,
+    MAX_JOINT_VELOCITY,
+    MAX_PLAN_POINTS,
     POINTING_NAMES,
     TPP_NAMES,
     CommandRejected,
@@ -160,9 +163,15 @@ _DESCRIPTORS: dict[str, ParameterDescriptor] = {
         low=0.0, high=1.5),
     "max_condition_number": _descriptor(
         "largest condition number of the pointing Jacobian accepted along a motion", _D, low=1.0, high=1e6),
-    "max_velocity": _descriptor("per-motor velocity limit theta1..3 [rad/s]", _DA, constraints="3 values > 0"),
-    "max_acceleration": _descriptor("per-motor acceleration limit theta1..3 [rad/s^2]", _DA,
-                                    constraints="3 values > 0"),
+    "max_velocity": _descriptor(
+        "per-motor velocity limit theta1..3 [rad/s]; at most the CAN bridge's max_velocity "
+        "(it refuses faster trajectory points)", _DA,
+        constraints=f"3 values in (0, {MAX_JOINT_VELOCITY:g}]; the longest motion within "
+                    f"MAX_PLAN_POINTS = {MAX_PLAN_POINTS} points of trajectory_point_period"),
+    "max_acceleration": _descriptor(
+        "per-motor acceleration limit theta1..3 [rad/s^2]", _DA,
+        constraints=f"3 values in (0, {MAX_JOINT_ACCELERATION:g}]; the longest motion within "
+                    f"MAX_PLAN_POINTS = {MAX_PLAN_POINTS} points"),
     "max_slew_rate": _descriptor("largest angular speed of the pointing direction [rad/s]", _D,
                                  low=1e-3, high=100.0),
     "reference_arm": _descriptor("reference arm k of the (theta, p, phi) scheme", ParameterType.PARAMETER_INTEGER,

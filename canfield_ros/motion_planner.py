@@ -69,12 +69,17 @@ from canfield_ros.kinematics import (
     _singularity_measures,
     _tpp_knee_out_scalar,
 )
+from canfield_ros.setpoint_stream import MAX_TRAJECTORY_DURATION, MAX_TRAJECTORY_POINTS
 from canfield_ros.workspace import nearest_reachable_direction, pointing_with_stuck_motor
 
 __all__ = [
     "JOINT_NAMES",
     "TPP_NAMES",
     "POINTING_NAMES",
+    "MAX_PLAN_POINTS",
+    "MAX_PLAN_DURATION",
+    "MAX_JOINT_VELOCITY",
+    "MAX_JOINT_ACCELERATION",
     "CommandRejected",
     "PlannerSettings",
     "MotionState",
@@ -89,6 +94,19 @@ TPP_NAMES: tuple[str, str, str] = ("theta", "p", "phi")
 """Field names of a ``(theta, p, phi)`` command."""
 POINTING_NAMES: tuple[str, str, str] = ("tilt", "azimuth", "plunge")
 """Field names of a pointing command."""
+
+MAX_PLAN_POINTS: int = MAX_TRAJECTORY_POINTS
+"""Most points of a planned trajectory: as many as the CAN bridge accepts in one message
+(:data:`canfield_ros.setpoint_stream.MAX_TRAJECTORY_POINTS`). A motion that would need more
+is refused, and settings whose longest motion would need more are invalid."""
+MAX_PLAN_DURATION: float = MAX_TRAJECTORY_DURATION
+"""Longest planned trajectory, s (the bridge's
+:data:`~canfield_ros.setpoint_stream.MAX_TRAJECTORY_DURATION`)."""
+MAX_JOINT_VELOCITY: float = 100.0
+"""Largest ``max_velocity`` setting, rad/s: far above any drive of the joint, low enough
+that the planner's products of rates and accelerations stay finite."""
+MAX_JOINT_ACCELERATION: float = 1.0e4
+"""Largest ``max_acceleration`` setting, rad/s^2."""
 
 # Spacing of the validation samples along a path: pointing direction (rad) and base
 # angles (rad). Fine enough that no limit can be crossed unseen between two samples of a
@@ -186,10 +204,12 @@ class PlannerSettings:
         if not isinstance(self.limits, Limits):
             raise ValueError(f"limits must be Limits, got {self.limits!r}")
         self.limits.check_geometry(self.geometry)
-        for name in ("max_velocity", "max_acceleration"):
+        for name, high, unit in (("max_velocity", MAX_JOINT_VELOCITY, "rad/s"),
+                                 ("max_acceleration", MAX_JOINT_ACCELERATION, "rad/s^2")):
             vector = _vector(name, getattr(self, name))
-            if np.any(vector <= 0.0):
-                raise ValueError(f"{name} must be > 0 for every motor, got {vector.tolist()!r}")
+            if np.any(vector <= 0.0) or np.any(vector > high):
+                raise ValueError(f"{name} must lie in (0, {high:g}] {unit} for every motor, "
+                                 f"got {vector.tolist()!r}")
             vector.setflags(write=False)
             object.__setattr__(self, name, vector)
         object.__setattr__(self, "max_slew_rate", _positive("max_slew_rate", self.max_slew_rate))
@@ -217,6 +237,32 @@ class PlannerSettings:
         if not (math.isfinite(tolerance) and tolerance >= 0.0):
             raise ValueError(f"stuck_angle_tolerance must be finite and >= 0, got {self.stuck_angle_tolerance!r}")
         object.__setattr__(self, "stuck_angle_tolerance", tolerance)
+        duration = self.longest_motion
+        points = math.ceil(duration / period) + 1
+        if duration > MAX_PLAN_DURATION or points > MAX_PLAN_POINTS:
+            raise ValueError(
+                f"these limits make a full-range motion last about {duration:.4g} s, "
+                f"{points} trajectory points at point_period {period:g} s: more than "
+                f"MAX_PLAN_POINTS = {MAX_PLAN_POINTS} points or MAX_PLAN_DURATION = "
+                f"{MAX_PLAN_DURATION:g} s (raise max_velocity, max_acceleration, max_slew_rate "
+                "or point_period)")
+
+    @property
+    def longest_motion(self) -> float:
+        """Estimated duration of the longest motion these settings plan, s.
+
+        A full-range base-angle move of the slowest motor at its trapezoid's cruise rate
+        (``range / v + v / a`` bounds the trapezoid and the triangle), or a slew across the
+        whole tilt range at ``max_slew_rate``, whichever is longer, plus the longest brake
+        from full speed (``v / a``) that a replacement may put in front of it. Curved
+        pointing paths may take longer; the planner refuses those beyond
+        :data:`MAX_PLAN_POINTS` when it meets them.
+        """
+        span = np.asarray(self.limits.upper, dtype=float) - np.asarray(self.limits.lower, dtype=float)
+        ramp = self.max_velocity / self.max_acceleration
+        joint = float(np.max(span / self.max_velocity + ramp))
+        slew = 2.0 * self.max_tilt / self.max_slew_rate
+        return max(joint, slew) + float(np.max(ramp))
 
 
 @dataclass(frozen=True)
@@ -368,8 +414,11 @@ class _TimeLaw:
     @staticmethod
     def fastest(rate: float, acceleration: float, delay: float = 0.0) -> "_TimeLaw":
         """The law with these caps; a triangle when the cruise rate is never reached."""
-        if not (rate > 0.0 and acceleration > 0.0) or not math.isfinite(rate * acceleration):
+        if not (rate > 0.0 and acceleration > 0.0 and math.isfinite(acceleration)):
             return _TimeLaw(0.0, 0.0, delay)
+        # The peak rate of a law over s in [0, 1] is at most sqrt(acceleration) (the
+        # triangle): clamp first, so that a huge rate cap cannot overflow rate/acceleration
+        # products into a "law" that does not move.
         rate = min(rate, math.sqrt(acceleration))
         return _TimeLaw(rate, acceleration, delay)
 
@@ -1255,7 +1304,14 @@ class MotionPlanner:
         """Uniform times every ``point_period`` or less plus the knots, 0 to ``duration``."""
         if duration <= 0.0:
             return np.zeros(1)
+        if not duration <= MAX_PLAN_DURATION:
+            raise CommandRejected(
+                f"the motion would last {duration:.6g} s: longer than MAX_PLAN_DURATION = {MAX_PLAN_DURATION:g} s")
         count = max(1, int(math.ceil(duration / self._settings.point_period - 1e-9)))
+        if count + 1 + len(knots) > MAX_PLAN_POINTS:
+            raise CommandRejected(
+                f"the motion would need {count + 1} trajectory points ({duration:.6g} s at point_period "
+                f"{self._settings.point_period:g} s): more than MAX_PLAN_POINTS = {MAX_PLAN_POINTS}")
         # np.linspace(0, duration, count + 1) in plain floats (its arithmetic: i * step,
         # or i / count * duration when the step underflows; the end exactly): a few tens
         # of points, where numpy's per-call costs dominate.
@@ -1265,15 +1321,19 @@ class MotionPlanner:
         else:
             uniform = [i * step for i in range(count)]
         uniform.append(duration)
-        extra = [float(k) for k in knots if 1e-3 < k < duration - 1e-3]
+        # A point within a millisecond of the one before adds nothing (keep the ends); with
+        # a point period of a few milliseconds, within a quarter period (the uniform points
+        # themselves are a period apart and must all stay: a 1 ms period once lost every
+        # interior point to this rule).
+        close = min(1e-3, 0.25 * step) if step > 0.0 else 1e-3
+        extra = [float(k) for k in knots if close < k < duration - close]
         if not extra:
             return np.array(uniform)
         merged = sorted(uniform + extra)
-        # A point within a millisecond of the one before adds nothing (keep the ends).
         last = len(merged) - 1
         times = [merged[0]]
-        times.extend(merged[k] for k in range(1, len(merged)) if k == last or merged[k] - merged[k - 1] > 1e-3)
-        if len(times) > 2 and times[-1] - times[-2] <= 1e-3:
+        times.extend(merged[k] for k in range(1, len(merged)) if k == last or merged[k] - merged[k - 1] > close)
+        if len(times) > 2 and times[-1] - times[-2] <= close:
             del times[-2]
         return np.array(times)
 
@@ -1305,6 +1365,10 @@ class MotionPlanner:
         brake_time = float(np.max(brake.stop_times)) if moving else 0.0
         last_reason = ""
         laws = [_TimeLaw.fastest(rate, accel, delay=0.0 if overlap else brake_time) for _, overlap in attempts]
+        if not path.stationary and not all(law.rate > 0.0 for law in laws):
+            # Never an "accepted" plan that does not move.
+            raise CommandRejected(
+                f"the path cannot be timed: rate cap {rate:.6g} 1/s, acceleration cap {accel:.6g} 1/s^2")
         prepared: list[_Samples | None] = [None] * len(attempts)
         # Most blends are refused at their first point already (the brake decelerates at
         # the full limit and the path starts accelerating): decide that from the exact

@@ -514,24 +514,31 @@ def _vector_law(law, t):
 
 
 @DERANDOMIZED
-@given(st.floats(0.01, 50.0), st.floats(0.01, 500.0), st.floats(0.0, 2.0), st.lists(st.floats(-1.0, 5.0), max_size=4))
-def test_time_law_and_sample_times_equal_the_array_code(rate, acceleration, delay, knots):
-    from canfield_ros.motion_planner import _TimeLaw
+@given(st.floats(0.01, 50.0), st.floats(0.01, 500.0), st.floats(0.0, 2.0), st.lists(st.floats(-1.0, 5.0), max_size=4),
+       st.sampled_from([0.001, 0.002, 0.02, 0.5]))
+def test_sample_times_cover_the_motion_and_the_law_equals_the_array_code(rate, acceleration, delay, knots, period):
+    from canfield_ros.motion_planner import MAX_PLAN_POINTS, _TimeLaw
 
-    planner = MotionPlanner(make_settings())
+    planner = MotionPlanner(make_settings(point_period=period))
     law = _TimeLaw.fastest(rate, acceleration, delay)
     duration = law.delay + law.duration
+    if duration / period + 1 + len(law.knots + knots) > MAX_PLAN_POINTS:
+        with pytest.raises(CommandRejected, match="MAX_PLAN_POINTS"):
+            planner._sample_times(duration, law.knots + knots)
+        return
     times = planner._sample_times(duration, law.knots + knots)
-    # np.linspace plus the knots, deduplicated as the array code did.
-    count = max(1, int(math.ceil(duration / planner.settings.point_period - 1e-9)))
-    expected = np.sort(np.concatenate([np.linspace(0.0, duration, count + 1),
-                                       [k for k in law.knots + knots if 1e-3 < k < duration - 1e-3]]))
-    keep = np.concatenate([[True], np.diff(expected) > 1e-3])
-    keep[-1] = True
-    expected = expected[keep]
-    if expected.size > 2 and expected[-1] - expected[-2] <= 1e-3:
-        expected = np.delete(expected, -2)
-    np.testing.assert_array_equal(times, expected)
+    # From 0 to the end, strictly increasing, never more than a point period apart (plus
+    # the merge distance: a uniform point just after a knot gives way to the knot).
+    close = min(1e-3, 0.25 * period)
+    assert times[0] == 0.0 and times[-1] == duration
+    gaps = np.diff(times)
+    assert np.all(gaps > 0.0)
+    assert np.all(gaps <= (period + close) * (1 + 1e-9))
+    # Every knot inside the motion is a point, or within a millisecond (a quarter period
+    # for short periods) of one.
+    for knot in law.knots + knots:
+        if 0.0 <= knot <= duration:
+            assert np.min(np.abs(times - knot)) <= close * (1 + 1e-9) + 1e-12
     for got, want in zip(law.evaluate(times), _vector_law(law, times)):
         np.testing.assert_array_equal(got, want)
 

@@ -124,3 +124,82 @@ def test_points_outside_the_limits_are_named_and_counted():
                                          r'theta2 = 3.5 rad not in \[0.35, 3.05\] '
                                          r'\(500 points outside\)'):
         make_trajectory(0.0, times, positions, None, LIMITS)
+
+
+# ------------------------------------------------------------------ the planner
+from canfield_ros.kinematics import Geometry, Limits, base_angles_from_pointing  # noqa: E402
+from canfield_ros.motion_planner import (MAX_JOINT_VELOCITY, MAX_PLAN_POINTS,  # noqa: E402
+                                         CommandRejected, MotionPlanner, MotionState,
+                                         PlannerSettings)
+
+GEOMETRY = Geometry(0.08, 0.12)
+PLAN_LIMITS = Limits((0.35,) * 3, (3.05,) * 3, 0.036, 0.12)
+HOME = base_angles_from_pointing(GEOMETRY, [0.0, 0.0, 0.09], limits=PLAN_LIMITS).base_angles
+
+
+def planner_settings(**overrides) -> PlannerSettings:
+    values = dict(geometry=GEOMETRY, limits=PLAN_LIMITS, max_velocity=[2.0] * 3,
+                  max_acceleration=[10.0] * 3, max_slew_rate=1.0)
+    values.update(overrides)
+    return PlannerSettings(**values)
+
+
+def test_the_bridge_accepts_every_plan_the_planner_may_make():
+    assert MAX_PLAN_POINTS == MAX_TRAJECTORY_POINTS
+
+
+@pytest.mark.parametrize('overrides', [
+    # 2.7 rad at 0.01 rad/s in 1 ms points: a 270,000-point plan.
+    dict(max_velocity=[0.01] * 3, point_period=0.001),
+    dict(max_acceleration=[1e-4] * 3),
+    dict(max_slew_rate=1e-3, point_period=0.001),
+])
+def test_settings_that_make_a_huge_plan_are_refused_with_the_reason(overrides):
+    with pytest.raises(ValueError, match='MAX_PLAN_POINTS') as error:
+        planner_settings(**overrides)
+    assert 'trajectory points' in str(error.value)
+
+
+@pytest.mark.parametrize('name, value', [('max_velocity', [1e308] * 3),
+                                         ('max_velocity', [MAX_JOINT_VELOCITY * 1.01] * 3),
+                                         ('max_acceleration', [1e308] * 3),
+                                         ('max_velocity', [math.inf] * 3)])
+def test_overflowing_limits_are_refused(name, value):
+    with pytest.raises(ValueError, match=name):
+        planner_settings(**{name: value})
+
+
+def test_the_fastest_settings_still_plan_a_motion_that_moves():
+    """At the top of the ranges the time law must not overflow into a plan that stays put."""
+    planner = MotionPlanner(planner_settings(max_velocity=[MAX_JOINT_VELOCITY] * 3,
+                                             max_acceleration=[1e4] * 3, max_slew_rate=100.0))
+    target = HOME + np.array([0.3, -0.2, 0.25])
+    plan = planner.plan_base_angles(MotionState(HOME.copy()), target, 0.0)
+    np.testing.assert_allclose(plan.trajectory.positions[-1], target, atol=1e-12)
+    assert plan.trajectory.times.size >= 2 and plan.trajectory.duration > 0.0
+    assert np.max(np.abs(plan.trajectory.velocities)) <= MAX_JOINT_VELOCITY * (1 + 1e-6)
+
+
+def test_a_plan_with_more_points_than_the_bridge_takes_is_refused(monkeypatch):
+    """The settings check estimates; the planner itself refuses any plan beyond the bound."""
+    import canfield_ros.motion_planner as motion_planner
+
+    planner = MotionPlanner(planner_settings())
+    target = HOME + np.array([0.5, -0.3, 0.4])
+    assert planner.plan_base_angles(MotionState(HOME.copy()), target, 0.0).trajectory.times.size > 10
+    monkeypatch.setattr(motion_planner, 'MAX_PLAN_POINTS', 10)
+    with pytest.raises(CommandRejected, match='MAX_PLAN_POINTS = 10') as error:
+        planner.plan_base_angles(MotionState(HOME.copy()), target, 0.0)
+    assert 'trajectory points' in str(error.value)
+
+
+def test_a_1_ms_point_period_keeps_every_point_of_a_pointing_move():
+    """The merge of knots and uniform times used to drop every interior point at 1 ms
+    (they were not more than a millisecond apart), leaving one cubic from start to end,
+    off the validated great circle."""
+    planner = MotionPlanner(planner_settings(point_period=0.001))
+    start = base_angles_from_pointing(GEOMETRY, [1.0, 0.0, 0.11], limits=PLAN_LIMITS).base_angles
+    plan = planner.plan_pointing(MotionState(start), [1.2, -3.0, 0.11], 0.0)
+    times = plan.trajectory.times
+    assert times.size >= plan.trajectory.duration / 0.001
+    assert np.max(np.diff(times)) <= 0.001 * (1 + 1e-9)
