@@ -96,6 +96,8 @@ from canfield_ros.ros_conversions import (
     mechanism_markers,
     pose_stamped_message,
     received_time_ns,
+    summarize_text,
+    summarize_values,
     values_from_joint_state,
 )
 
@@ -435,7 +437,8 @@ class ControllerNode(Node):
         try:
             values = values_from_joint_state(message, names)
         except ValueError as error:
-            self._reject(scheme, f"{list(message.name)} {list(message.position)}", str(error))
+            self._reject(scheme, f"{summarize_values(message.name)} {summarize_values(message.position)}",
+                         str(error))
             return
         self._execute(scheme, _fmt(values), lambda start, now: plan(start, values, now), received_time_ns(info))
 
@@ -454,7 +457,8 @@ class ControllerNode(Node):
             vector = direction_from_vector3_stamped(message, self._values["base_frame_id"])
         except ValueError as error:
             v = message.vector
-            self._reject("direction", f"[{v.x}, {v.y}, {v.z}] in {message.header.frame_id!r}", str(error))
+            self._reject("direction", f"[{v.x}, {v.y}, {v.z}] in {summarize_text(message.header.frame_id)}",
+                         str(error))
             return
         self._execute("direction", _fmt(vector),
                       lambda start, now: self._planner.plan_direction(start, vector, now), received_time_ns(info))

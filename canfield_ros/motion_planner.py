@@ -831,10 +831,13 @@ class MotionPlanner:
     def plan_direction(self, start: MotionState, direction: ArrayLike, start_time: float) -> Plan:
         """Slew to ``direction`` (base frame, any non-zero length) at the current plunge."""
         vector = self._finite("direction", direction)
-        norm = float(np.linalg.norm(vector))
-        if norm == 0.0:
+        # Scale by the largest component before the norm: (0.1, 0, 1e200) would overflow
+        # the sum of squares and (1e-201, 0, 1e-200) underflow it, yet both are valid.
+        scale = float(np.max(np.abs(vector)))
+        if scale == 0.0:
             raise CommandRejected("direction must be non-zero, got [0, 0, 0]")
-        vector = vector / norm
+        vector = vector / scale
+        vector = vector / float(np.linalg.norm(vector))
         tilt = math.acos(max(-1.0, min(1.0, float(vector[2]))))
         self._check_tilt(tilt)
         start = self._pin_stuck(start)

@@ -37,9 +37,73 @@ __all__ = [
     "mechanism_markers",
     "diagnostic_status",
     "diagnostic_values",
+    "summarize_values",
+    "summarize_text",
+    "MAX_SUMMARY_VALUES",
+    "MAX_SUMMARY_CHARS",
+    "MAX_DIAGNOSTIC_TEXT",
 ]
 
 _NANO = 1_000_000_000
+
+#: Most values of a command quoted in a reason or status (the rest is counted).
+MAX_SUMMARY_VALUES = 6
+#: Most characters of a user-supplied string (name, frame id) quoted in a reason.
+MAX_SUMMARY_CHARS = 64
+#: Most characters of any text in a ``diagnostic_msgs/DiagnosticStatus`` built here
+#: (message, each value): a status names the problem, it never carries the payload.
+MAX_DIAGNOSTIC_TEXT = 512
+
+
+def summarize_text(text: object, limit: int = MAX_SUMMARY_CHARS) -> str:
+    """``repr`` of a user-supplied string, cut to ``limit`` characters with its length.
+
+    Parameters
+    ----------
+    text : object
+        Usually a str (frame id, joint name).
+    limit : int
+        Most characters of the quoted part.
+
+    Returns
+    -------
+    str
+        E.g. ``'canfield_base'`` or ``'xxxx...' (100000 characters)``.
+    """
+    text = str(text)
+    if len(text) <= limit:
+        return repr(text)
+    return f"{text[:limit]!r}... ({len(text)} characters)"
+
+
+def summarize_values(values: Sequence[object], limit: int = MAX_SUMMARY_VALUES) -> str:
+    """At most ``limit`` values of a sequence, then how many there are.
+
+    Numbers as ``%.6g``, other items through :func:`summarize_text`.
+
+    Returns
+    -------
+    str
+        E.g. ``[1, 2, 3]`` or ``[1, 2, 3, 4, 5, 6, ...] (100000 values)``.
+    """
+    items = list(values[:limit]) if hasattr(values, "__getitem__") else list(values)[:limit]
+    count = len(values) if hasattr(values, "__len__") else len(items)
+    shown = []
+    for item in items:
+        if isinstance(item, (int, float, np.integer, np.floating)) and not isinstance(item, bool):
+            shown.append(f"{float(item):.6g}")
+        else:
+            shown.append(summarize_text(item, 24))
+    text = "[" + ", ".join(shown)
+    if count > len(items):
+        return text + f", ...] ({count} values)"
+    return text + "]"
+
+
+def _capped(text: str, limit: int = MAX_DIAGNOSTIC_TEXT) -> str:
+    if len(text) <= limit:
+        return text
+    return text[: limit - 40] + f"... ({len(text)} characters, cut)"
 
 
 def seconds_from_time(stamp: Time) -> float:
@@ -84,15 +148,17 @@ def values_from_joint_state(message: JointState, names: Sequence[str]) -> NDArra
     ValueError
         Wrong count, wrong or repeated names, non-finite values.
     """
-    position = list(message.position)
+    position = message.position
     if len(position) != len(names):
         raise ValueError(
-            f"position must hold {len(names)} values ({', '.join(names)}), got {len(position)}: {position!r}"
+            f"position must hold {len(names)} values ({', '.join(names)}), got {len(position)}"
         )
-    given = list(message.name)
-    if given:
+    given = message.name
+    if len(given):
+        given = list(given)
         if len(given) != len(names) or sorted(given) != sorted(names):
-            raise ValueError(f"name must be empty or exactly {list(names)} in any order, got {given!r}")
+            raise ValueError(f"name must be empty or exactly {list(names)} in any order, "
+                             f"got {summarize_values(given)}")
         order = [given.index(name) for name in names]
         position = [position[index] for index in order]
     values = np.asarray(position, dtype=float)
@@ -122,7 +188,7 @@ def direction_from_vector3_stamped(message: Vector3Stamped, base_frame_id: str) 
     """
     frame = message.header.frame_id
     if frame not in ("", base_frame_id):
-        raise ValueError(f"wrong frame: frame_id {frame!r} must be {base_frame_id!r} (or empty)")
+        raise ValueError(f"wrong frame: frame_id {summarize_text(frame)} must be {base_frame_id!r} (or empty)")
     vector = np.array([message.vector.x, message.vector.y, message.vector.z], dtype=float)
     if not np.all(np.isfinite(vector)):
         raise ValueError(f"direction must be finite, got {vector.tolist()!r}")
@@ -334,7 +400,7 @@ def diagnostic_values(values: Mapping[str, object]) -> list[KeyValue]:
             text = "[" + ", ".join(repr(float(v)) for v in np.asarray(value, dtype=float).reshape(-1)) + "]"
         else:
             text = str(value)
-        pairs.append(KeyValue(key=str(key), value=text))
+        pairs.append(KeyValue(key=_capped(str(key), MAX_SUMMARY_CHARS), value=_capped(text)))
     return pairs
 
 
@@ -352,11 +418,15 @@ def vector_from_diagnostic_value(text: str) -> list[float]:
 def diagnostic_status(
     name: str, level: int, message: str, values: Mapping[str, object], hardware_id: str = ""
 ) -> DiagnosticStatus:
-    """A ``diagnostic_msgs/DiagnosticStatus`` (level OK/WARN/ERROR/STALE as a byte)."""
+    """A ``diagnostic_msgs/DiagnosticStatus`` (level OK/WARN/ERROR/STALE as a byte).
+
+    The message and every value are cut to :data:`MAX_DIAGNOSTIC_TEXT` characters, so that
+    a status (often latched) stays small whatever text went into it.
+    """
     return DiagnosticStatus(
         level=bytes([int(level)]),
         name=name,
-        message=message,
+        message=_capped(message),
         hardware_id=hardware_id,
         values=diagnostic_values(values),
     )

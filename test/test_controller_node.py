@@ -328,6 +328,52 @@ def test_bad_input_is_rejected_with_the_reason(system, send, words):
     assert s.probe.trajectories == []
 
 
+@pytest.mark.parametrize(
+    "send, words",
+    [
+        (lambda p: p.send("base_angles", [2.0] * 100_000), ["3 values", "got 100000"]),
+        (lambda p: p.send("pointing", [0.1, 0.0, 0.09], names=[f"joint{k}" for k in range(100_000)]),
+         ["name", "(100000 values)"]),
+        (lambda p: p.send_direction([0.0, 0.0, 1.0], frame="w" * 1_000_000),
+         ["wrong frame", "(1000000 characters)"]),
+    ],
+)
+def test_a_huge_rejected_command_makes_a_small_status(system, send, words):
+    """Issue 11, item 7: a 10^5-value command once made a 1.5 MB latched status."""
+    from rclpy.serialization import serialize_message
+
+    s = system
+    assert s.call("enable").success
+    statuses = len(s.probe.statuses)
+    send(s.probe)
+    assert s.spin(lambda: len(s.probe.statuses) > statuses, 10.0)
+    status = last_status(s.probe)
+    assert status["result"] == "rejected", status
+    for word in words:
+        assert word in status["reason"], status
+    assert len(serialize_message(s.probe.statuses[-1])) < 4096
+
+
+@pytest.mark.parametrize("vector, tilt", [((0.1, 0.0, 1e200), 0.0),
+                                          ((1e-201, 0.0, 1e-200), math.atan(0.1)),
+                                          ((0.0, -3e-320, 1e-320), math.pi / 2 - math.atan(1 / 3))])
+def test_extreme_but_valid_directions_are_executed(system, vector, tilt):
+    """Issue 11, item 7: the norm once overflowed or underflowed for such vectors."""
+    s = system
+    assert s.call("enable").success
+    if tilt > DEFAULT_PARAMETERS["max_tilt"]:
+        statuses = len(s.probe.statuses)
+        s.probe.send_direction(vector)
+        assert s.spin(lambda: len(s.probe.statuses) > statuses)
+        assert "max_tilt" in last_status(s.probe)["reason"]
+        return
+    message = command_and_wait(s, lambda: s.probe.send_direction(vector))
+    status = last_status(s.probe)
+    assert status["result"] == "accepted", status
+    target = arrays(message)[1][-1]
+    np.testing.assert_allclose(float(forward_kinematics(GEOMETRY, target).tilt), tilt, atol=1e-9)
+
+
 def test_near_singularity_is_rejected(system):
     s = system
     assert s.call("enable").success
