@@ -23,6 +23,8 @@
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-can</exec_depend>
+  <!-- EDS/DCF import and the SDO client: PyPI canopen (python3-canopen where packaged) -->
+  <exec_depend>python3-canopen</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
 

@@ -25,6 +25,8 @@ setup(
     name=package_name,
     version='0.1.0',
     packages=[package_name],
+    # The built-in description of the simulated drive (drive_sim --write-eds writes it).
+    package_data={package_name: ['data/*.eds']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
@@ -32,7 +34,7 @@ setup(
         ('share/' + package_name + '/launch', sorted(glob('launch/*.launch.py'))),
     ],
     install_requires=['setuptools', 'numpy', 'pyyaml'],
-    zip_safe=True,
+    zip_safe=False,
     maintainer='canfield_ros maintainers',
     maintainer_email='maintainers@canfield-ros.invalid',
     description='Pointing control, CAN drive bridge and fault handling for the Canfield joint.',
