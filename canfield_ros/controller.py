@@ -20,7 +20,9 @@ Subscribed
     Measured base angles theta1..3 from the CAN bridge.
 ``fault`` (diagnostic_msgs/DiagnosticStatus, transient local)
     From the fault monitor: level ERROR with ``motor``, ``stuck_angle`` (rad) and
-    ``cause`` enters degraded mode; level OK leaves it.
+    ``cause`` enters degraded mode; level OK leaves it. ``faulted_motors`` (a drive fault,
+    not a stuck motor: reboot, FAULT, lost heartbeat...) stops and holds the joint and
+    refuses commands until the monitor clears it (mode ``fault``).
 
 Published
 ---------
@@ -275,6 +277,8 @@ class ControllerNode(Node):
         self._last_state_publish = -math.inf
         self._last_marker_publish = -math.inf
         self._faults: dict[int, tuple[float, str]] = {}
+        # Drive faults from the fault monitor (motor -> description): hold while any.
+        self._drive_faults: dict[int, str] = {}
         self._last_status: dict[str, Any] = {"last_command": "none", "result": "none", "reason": ""}
 
         self._trajectory_pub = self.create_publisher(JointTrajectory, "joint_trajectory", TRAJECTORY_QOS)
@@ -311,9 +315,12 @@ class ControllerNode(Node):
 
     @property
     def mode(self) -> str:
-        """``disabled``, ``fixed`` (two motors stuck), ``degraded``, ``moving`` or ``idle``."""
+        """``disabled``, ``fault`` (a drive fault: holding), ``fixed`` (two motors stuck),
+        ``degraded``, ``moving`` or ``idle``."""
         if not self._enabled:
             return "disabled"
+        if self._drive_faults:
+            return "fault"
         stuck = self._planner.stuck_motors
         if len(stuck) >= 2:
             return "fixed"
@@ -401,6 +408,11 @@ class ControllerNode(Node):
         """
         if not self._enabled:
             self._reject(scheme, command, "controller disabled: call the enable service first")
+            return None
+        if self._drive_faults:
+            described = "; ".join(f"motor {m}: {text}" for m, text in sorted(self._drive_faults.items()))
+            self._reject(scheme, command, f"holding on a drive fault ({described}): recover the drive "
+                         "(the bridge's recover service) first")
             return None
         now = self._now()
         try:
@@ -512,11 +524,13 @@ class ControllerNode(Node):
         level = message.level[0] if isinstance(message.level, bytes) else int(message.level)
         try:
             stuck = _stuck_motors_from_fault(values, level)
+            faults = _drive_faults_from_fault(values, level)
         except ValueError as error:
             self.get_logger().error(f"ignoring malformed fault message: {error}", throttle_duration_sec=5.0)
             return
-        if stuck is None:
+        if stuck is None or faults is None:
             return  # WARN/STALE: not a change of the fault state
+        self._on_drive_faults(faults)
         previous = self._planner.stuck_motors
         if stuck == previous:
             return
@@ -543,6 +557,38 @@ class ControllerNode(Node):
             self.get_logger().info(f"fault cleared for motor {cleared}: {self.mode} mode")
             level_now = DiagnosticStatus.OK if not stuck else DiagnosticStatus.ERROR
             self._publish_status(level_now, f"{self.mode}: motor {cleared} cleared")
+
+    def _on_drive_faults(self, faults: dict[int, str]) -> None:
+        """A drive fault (not a stuck motor): stop and hold, refuse commands until it clears.
+
+        A drive that faulted, rebooted, dropped out of operation or went silent does not
+        follow its setpoints: going on would leave the joint short of its plan (or jump
+        when the drive comes back). The remedy is the bridge's recover service; the fault
+        monitor clears the fault when the drive reports healthy, and the next motion starts
+        from the measured position.
+        """
+        previous = self._drive_faults
+        if faults == previous:
+            return
+        self._drive_faults = dict(faults)
+        if faults:
+            described = "; ".join(f"motor {m}: {text}" for m, text in sorted(faults.items()))
+            self.get_logger().error(f"drive fault ({described}): stopping and holding until recovered")
+            if set(faults) - set(previous):
+                self._hold_after_fault()
+            self._last_status = {"last_command": "fault", "result": "holding",
+                                 "reason": f"drive fault: {described}"}
+            self._publish_status(DiagnosticStatus.ERROR,
+                                 f"holding: drive fault ({described}); recover the drive "
+                                 "(the bridge's recover service)")
+        else:
+            self._plan = None  # the next motion starts from the measured position
+            if self._enabled and self._measured is not None:
+                self._publish_plan_from_measured()
+            self._last_status = {"last_command": "fault cleared", "result": "normal",
+                                 "reason": "drive faults cleared"}
+            self.get_logger().info(f"drive faults cleared: {self.mode} mode")
+            self._publish_status(DiagnosticStatus.OK, f"{self.mode}: drive faults cleared")
 
     def _hold_after_fault(self) -> None:
         """Brake the healthy motors and pin the stuck one where it is."""
@@ -645,6 +691,9 @@ def _stuck_motors_from_fault(values: dict[str, str], level: int) -> dict[int, fl
         return {}
     if level != DiagnosticStatus.ERROR[0]:
         return None
+    if not values.get("stuck_motors", "").strip() and not values.get("motor", "").strip() \
+            and values.get("faulted_motors", "").strip():
+        return {}  # only drive faults
     if values.get("stuck_motors", "").strip():
         motors = [m.strip() for m in values["stuck_motors"].split(",")]
         angles = [a.strip() for a in values.get("stuck_angles", "").split(",")]
@@ -665,6 +714,38 @@ def _stuck_motors_from_fault(values: dict[str, str], level: int) -> dict[int, fl
             raise ValueError(f"stuck angle of motor {motor} must be finite, got {angle_text!r}")
         stuck[motor] = angle
     return stuck
+
+
+def _drive_faults_from_fault(values: dict[str, str], level: int) -> dict[int, str] | None:
+    """Motors with a drive fault (not stuck) and their descriptions; None for WARN or STALE.
+
+    From the ``faulted_motors`` ("2,3") and ``drive_faults`` ("2: reboot: ...; 3: ...")
+    values of the fault monitor; a status without them has none.
+
+    Raises
+    ------
+    ValueError
+        A bad motor number.
+    """
+    if level == DiagnosticStatus.OK[0]:
+        return {}
+    if level != DiagnosticStatus.ERROR[0]:
+        return None
+    text = values.get("faulted_motors", "").strip()
+    if not text:
+        return {}
+    descriptions: dict[int, str] = {}
+    for part in values.get("drive_faults", "").split("; "):
+        head, _, rest = part.partition(": ")
+        if head.strip().isdigit():
+            descriptions[int(head)] = rest.strip()
+    faults: dict[int, str] = {}
+    for motor_text in text.split(","):
+        motor = int(motor_text)
+        if not 1 <= motor <= 3:
+            raise ValueError(f"faulted motor must be 1, 2 or 3, got {motor_text!r}")
+        faults[motor] = descriptions.get(motor, "drive fault")
+    return faults
 
 
 def main(args: list[str] | None = None) -> None:

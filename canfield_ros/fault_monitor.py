@@ -26,7 +26,18 @@ Publications (reliable, transient local, depth 1: late joiners get the current s
   sample showing the condition to detection, or ""), and the workspace summary
   ``reachable_fraction`` (share of the upper hemisphere's solid angle), ``tilt_range``,
   ``azimuth_range`` (an arc low→high, may cross ±π) and ``plunge_range`` ("low,high" in
-  rad / m; "" when nothing is reachable).
+  rad / m; "" when nothing is reachable); then the fault class: ``fault_class`` ("" when
+  none, "stuck" while a motor is stuck, else the kind of the first drive fault:
+  "communication", "reboot" or "drive fault"), ``faulted_motors`` (motors with a drive
+  fault that are not stuck, "2,3") and ``drive_faults`` ("2: reboot: drive rebooted while
+  enabled (...); 3: ..."). Level ERROR also while any drive fault lasts: a drive FAULT, a
+  reboot or drop-out while enabled, an active EMCY other than 0x7121, a lost heartbeat.
+  These are not stuck motors: the workspace stays as it is, the controller stops and
+  holds, and the remedy is the bridge's ``recover`` (the drive fault clears when the
+  drive reports healthy). Only mechanical evidence (feedback) or EMCY 0x7121 makes a
+  motor stuck. A heartbeat age counts only while the bridge's feedback ran without a gap
+  (a stalled bridge ages every drive), and the monitor restarts its evidence when its own
+  timer shows it was stalled.
 - ``workspace`` (sensor_msgs/PointCloud2, frame ``base_frame_id``): reachable
   distal-plate centres, float32 fields ``x, y, z, tilt, azimuth, plunge``
   (:mod:`canfield_ros.workspace_msgs`); nominal at start-up and after ``clear_fault``,
@@ -71,8 +82,9 @@ from canfield_ros.runner import run_node
 from canfield_ros.parameters import GEOMETRY_PARAMETERS, parameter_descriptor
 from canfield_ros.qos import DIAGNOSTICS_QOS, FEEDBACK_QOS, LATCHED_QOS
 from canfield_ros.config import geometry_from_parameters, limits_from_parameters
-from canfield_ros.stall_detector import (MOTOR_COUNT, FeedbackSample, Stall, StallDetector,
-                                         StallThresholds, drive_report_from_values)
+from canfield_ros.stall_detector import (MOTOR_COUNT, DriveFault, FeedbackSample, Stall,
+                                         StallDetector, StallThresholds,
+                                         drive_report_from_values)
 from canfield_ros.workspace import (ReducedWorkspace, direction_grid, nominal_workspace,
                                     reduced_workspace)
 from canfield_ros.workspace_msgs import (format_range, marker_from_points,
@@ -87,7 +99,7 @@ JOINT_NAMES = ('theta1', 'theta2', 'theta3')
 #: The keys of the ``fault`` status values, in order.
 FAULT_VALUE_KEYS = ('motor', 'stuck_angle', 'stuck_motors', 'stuck_angles', 'cause', 'time',
                     'detection_latency', 'reachable_fraction', 'tilt_range', 'azimuth_range',
-                    'plunge_range')
+                    'plunge_range', 'fault_class', 'faulted_motors', 'drive_faults')
 
 #: Thresholds of the stall detector (parameter name = StallThresholds field).
 _THRESHOLD_NAMES = tuple(StallThresholds.ranges())
@@ -118,10 +130,21 @@ _THRESHOLD_DESCRIPTIONS = {
                                   'at least this [N m] (a halted drive pushes no torque); '
                                   '0 disables the rule; below stall_effort',
     'heartbeat_timeout': 'Drive heartbeat age beyond which a drive that has been heard from '
-                         'is dead and its motor stuck at the last measured angle [s]',
+                         'has a communication fault (not a stuck motor); it counts only while '
+                         'the bridge\'s feedback ran without a gap [s]; at least twice '
+                         'drive_heartbeat_period',
     'max_sample_gap': 'A gap between feedback cycles longer than this restarts the stall '
-                      'evidence [s]',
+                      'evidence [s]; at least twice feedback_period',
+    'drive_heartbeat_period': 'The drives\' heartbeat producer time, equal to drives.yaml '
+                              'heartbeat_period_ms / 1000 [s]',
+    'feedback_period': 'The period of the bridge\'s joint_states, equal to can_bridge '
+                       'sync_period [s]',
 }
+
+#: How often the monitor measures its own lateness (s): a timer callback later than
+#: ``max_sample_gap`` means this process was stalled (load, GC, SIGSTOP), and what it
+#: measured across the stall is no evidence against a drive.
+LATENESS_CHECK_PERIOD = 0.02
 
 _STATUS_NAME = re.compile(r': motor([1-9])$')
 _OK_COLOR = (0.1, 0.7, 0.2, 0.8)
@@ -219,6 +242,12 @@ class FaultMonitorNode(Node):
         # Motor -> (ROS time of detection, detection latency), s.
         self._detections: dict[int, tuple[float, float]] = {}
 
+        self._drive_fault_state: tuple = ()
+        self._workspace_summary: dict[str, Any] = self._nominal_summary
+        self._workspace_message = ''
+        self._lateness_expected = time.monotonic() + LATENESS_CHECK_PERIOD
+        #: Times this process noticed it was stalled (timer later than max_sample_gap).
+        self.own_stalls = 0
         self._fault_pub = self.create_publisher(DiagnosticStatus, 'fault', LATCHED_QOS)
         self._cloud_pub = self.create_publisher(PointCloud2, 'workspace', LATCHED_QOS)
         self._marker_pub = self.create_publisher(Marker, 'workspace_marker', LATCHED_QOS)
@@ -232,6 +261,7 @@ class FaultMonitorNode(Node):
                                  DIAGNOSTICS_QOS)
         self.create_service(Trigger, 'clear_fault', self._on_clear_fault)
         self.create_timer(float(values['diagnostics_period']), self._publish_diagnostics)
+        self.create_timer(LATENESS_CHECK_PERIOD, self._check_own_lateness)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._publish_nominal()
@@ -317,6 +347,19 @@ class FaultMonitorNode(Node):
         if stalls:
             self._on_stalls(stalls)
 
+    def _check_own_lateness(self) -> None:
+        """Restart the evidence when this process was stalled (its timer came late)."""
+        now = time.monotonic()
+        lateness = now - self._lateness_expected
+        self._lateness_expected = now + LATENESS_CHECK_PERIOD
+        if lateness > self.detector.thresholds.max_sample_gap:
+            self.own_stalls += 1
+            self.detector.restart_evidence()
+            self.get_logger().warning(
+                f'fault monitor was stalled for {lateness:.3f} s (timer late): stall evidence '
+                'restarted, nothing measured across the stall counts against a drive',
+                throttle_duration_sec=5.0)
+
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         stamp = _seconds(msg.header.stamp) or self.get_clock().now().nanoseconds * 1e-9
         stalls: list[Stall] = []
@@ -331,6 +374,29 @@ class FaultMonitorNode(Node):
             stalls += self.detector.update_drive_report(motor, report, stamp)
         if stalls:
             self._on_stalls(stalls)
+        elif self._drive_fault_key() != self._drive_fault_state:
+            self._refresh_status(self.get_clock().now().nanoseconds * 1e-9)
+
+    def _holding_faults(self) -> list[DriveFault]:
+        """Drive faults of motors that are not stuck (a stuck motor is out of use anyway)."""
+        stuck = {s.motor for s in self.detector.stalls}
+        return [f for f in self.detector.drive_faults if f.motor not in stuck]
+
+    def _drive_fault_key(self) -> tuple:
+        return tuple((f.motor, f.kind, f.description) for f in self._holding_faults())
+
+    def _refresh_status(self, now: float) -> None:
+        """Republish ``fault`` (and /diagnostics) for a change of the drive faults."""
+        faults = self._holding_faults()
+        for fault in faults:
+            if (fault.motor, fault.kind, fault.description) not in self._drive_fault_state:
+                self.get_logger().error(f'motor {fault.motor}: {fault.kind.value}: '
+                                        f'{fault.description} (not a stuck motor: the '
+                                        'controller holds; remedy: the bridge\'s recover)')
+        self._status = self._make_status(now, list(self.detector.stalls),
+                                         self._workspace_summary, self._workspace_message)
+        self._fault_pub.publish(self._status)
+        self._publish_diagnostics()
 
     # ================================================================== outputs
     def _on_stalls(self, stalls: list[Stall]) -> None:
@@ -344,10 +410,12 @@ class FaultMonitorNode(Node):
 
     def _publish_nominal(self) -> None:
         now = self.get_clock().now().nanoseconds * 1e-9
-        self._status = self._make_status(now, [], self._nominal_summary,
-                                         f'no motor stuck; nominal workspace '
-                                         f'{100 * self._nominal.reachable_fraction:.1f} % of '
-                                         'the hemisphere')
+        self._workspace_summary = self._nominal_summary
+        self._workspace_message = (f'no motor stuck; nominal workspace '
+                                   f'{100 * self._nominal.reachable_fraction:.1f} % of '
+                                   'the hemisphere')
+        self._status = self._make_status(now, [], self._workspace_summary,
+                                         self._workspace_message)
         self._publish(self._nominal_points, _OK_COLOR, 'nominal')
 
     def _publish_fault(self, now: float) -> None:
@@ -373,6 +441,7 @@ class FaultMonitorNode(Node):
             else:
                 message = (f'motor {first.motor} stuck at an unknown angle '
                            f'({first.description}): workspace unknown')
+        self._workspace_summary, self._workspace_message = summary, message
         self._status = self._make_status(now, stalls, summary, message)
         # The fault goes out first: the controller switches mode on it.
         self._fault_pub.publish(self._status)
@@ -410,6 +479,18 @@ class FaultMonitorNode(Node):
         values['reachable_fraction'] = repr(float(summary['reachable_fraction']))
         for key in ('tilt_range', 'azimuth_range', 'plunge_range'):
             values[key] = format_range(summary[key])
+        faults = self._holding_faults()
+        self._drive_fault_state = tuple((f.motor, f.kind, f.description) for f in faults)
+        values['faulted_motors'] = ','.join(str(f.motor) for f in faults)
+        values['drive_faults'] = '; '.join(f'{f.motor}: {f.kind.value}: {f.description}'
+                                           for f in faults)
+        values['fault_class'] = 'stuck' if stalls else (faults[0].kind.value if faults else '')
+        if faults:
+            level = DiagnosticStatus.ERROR
+            described = '; '.join(f'motor {f.motor} {f.kind.value}: {f.description}'
+                                  for f in faults)
+            message = (f'drive fault, not a stuck motor ({described}): the controller holds; '
+                       f'recover the drive (the bridge\'s recover service). {message}')
         return DiagnosticStatus(level=level, name=self._status_name, message=message,
                                 hardware_id='canfield joint',
                                 values=[KeyValue(key=k, value=values[k])
@@ -435,7 +516,17 @@ class FaultMonitorNode(Node):
     def _on_clear_fault(self, request: Trigger.Request, response: Trigger.Response
                         ) -> Trigger.Response:
         stalls = self.detector.stalls
+        faults = self._holding_faults()
         if not stalls:
+            if faults:
+                response.success = False
+                response.message = ('no motor is stuck, but drive faults remain: '
+                                    + '; '.join(f'motor {f.motor} {f.kind.value}: '
+                                                f'{f.description}' for f in faults)
+                                    + ' (recover the drive with the bridge\'s recover '
+                                    'service; a drive fault clears when the drive reports '
+                                    'healthy)')
+                return response
             response.success = True
             response.message = 'no motor is stuck; nothing to clear'
             return response

@@ -13,12 +13,26 @@ A motor counts as **stuck** (stalled) on any of these kinds of evidence:
   ``|velocity| < stall_velocity`` for at least ``torque_timeout``. A position loop
   pushing against an obstacle saturates its torque even when the setpoint stands still,
   so this also catches a blockage at rest.
-- **The drive's own reports** (:class:`DriveReport`, from the bridge's diagnostics):
-  CiA 402 FAULT or FAULT REACTION ACTIVE, an active EMCY 0x8611 (following error) or
-  0x7121 (motor blocked), statusword bit 13 (following error).
-- **Heartbeat loss**: a drive that has been heard from and whose heartbeat is older than
-  ``heartbeat_timeout``. A dead drive's last measured angle is held by the bridge; that
-  is the stuck angle.
+- **The drive's own blockage report** (:class:`DriveReport`, from the bridge's
+  diagnostics): an active EMCY 0x7121 (motor blocked).
+
+Everything else a drive or the bus says is **not** evidence of a stuck motor, but a
+:class:`DriveFault` of its own kind (:class:`DriveFaultKind`), held while the latest
+report shows it: a drive in FAULT or FAULT REACTION ACTIVE (its EMCY, if any, says why:
+0x8130 lost master heartbeat and 0x8140 bus-off are communication faults), a drive that
+rebooted or dropped out of operation while enabled (the bridge keeps saying so until
+``recover``), an active EMCY, statusword bit 13, and a heartbeat older than
+``heartbeat_timeout``. The controller stops and holds on a drive fault; the remedy is the
+bridge's ``recover``, not a reduced workspace.
+
+**An observer's own stall is never evidence against a drive.** A heartbeat age grows for
+every drive while the bridge itself is stalled (its receive thread does not run), so a
+heartbeat age counts only when the bridge's feedback (one sample per SYNC) was seen
+without a gap longer than :attr:`StallThresholds.observer_gap` over the whole
+``heartbeat_timeout`` before the report, and up to the report. A gap in the feedback --
+the bridge stalled, or this process stalled and lost samples -- restarts every run of
+mechanical evidence (``max_sample_gap``), and :meth:`StallDetector.restart_evidence`
+lets the node do the same when it notices its own lateness.
 
 Debouncing comes from the conditions themselves: a slew lags its setpoint but moves
 (velocity far above ``stall_velocity``); start-up samples carry NaN and restart every
@@ -50,6 +64,8 @@ __all__ = [
     "MOTOR_COUNT",
     "BLOCKING_EMCY_CODES",
     "StallCause",
+    "DriveFaultKind",
+    "DriveFault",
     "StallThresholds",
     "FeedbackSample",
     "DriveReport",
@@ -60,8 +76,9 @@ __all__ = [
 
 MOTOR_COUNT = 3
 
-#: EMCY error codes that mean the motor cannot follow: following error, motor blocked.
-BLOCKING_EMCY_CODES = frozenset({cp.EMCY_FOLLOWING_ERROR, cp.EMCY_MOTOR_BLOCKED})
+#: EMCY error codes that are the drive's own report of a stuck motor: motor blocked. (A
+#: following error, 0x8611, says the drive could not follow, not why: a drive fault.)
+BLOCKING_EMCY_CODES = frozenset({cp.EMCY_MOTOR_BLOCKED})
 
 #: CiA 402 states (as the bridge names them) in which a drive does not move its motor.
 _FAULT_STATES = frozenset({"FAULT", "FAULT_REACTION_ACTIVE"})
@@ -80,14 +97,25 @@ _TIME_EPSILON = 1e-9
 
 
 class StallCause(enum.Enum):
-    """Which evidence latched a stall."""
+    """Which evidence latched a stall (a stuck motor)."""
 
     FOLLOWING_ERROR = "following error"
     TORQUE = "torque saturated"
-    DRIVE_FAULT = "drive fault"
     EMCY = "EMCY"
-    STATUSWORD = "statusword bit 13"
-    HEARTBEAT = "heartbeat lost"
+
+
+class DriveFaultKind(enum.Enum):
+    """What kind of drive fault (not a stuck motor) a drive report shows."""
+
+    COMMUNICATION = "communication"
+    REBOOT = "reboot"
+    DRIVE_FAULT = "drive fault"
+
+
+#: EMCY codes of communication errors (CiA 301 class 0x81xx: heartbeat/life guard,
+#: bus-off, CAN overrun...).
+_COMMUNICATION_EMCY_MASK = 0xFF00
+_COMMUNICATION_EMCY_CLASS = 0x8100
 
 
 def _checked(name: str, value: float, low: float, high: float) -> float:
@@ -119,9 +147,16 @@ class StallThresholds:
         Following-error evidence counts only while |effort| is at least this (or effort
         is unknown), N·m, [0, 1000]; 0 disables the rule.
     heartbeat_timeout : float
-        Heartbeat age beyond which a drive that has been heard from is dead, s, (0, 60].
+        Heartbeat age beyond which a drive that has been heard from has a communication
+        fault, s, (0, 60]; at least twice ``drive_heartbeat_period``.
     max_sample_gap : float
-        A gap between samples longer than this restarts every run of evidence, s, (0, 10].
+        A gap between samples longer than this restarts every run of evidence, s, (0, 10];
+        at least twice ``feedback_period``.
+    drive_heartbeat_period : float
+        The drives' heartbeat producer time (config/drives.yaml ``heartbeat_period_ms``
+        / 1000), s.
+    feedback_period : float
+        The period of the bridge's feedback (can_bridge ``sync_period``), s.
     """
 
     following_error_window: float = 0.05
@@ -132,6 +167,8 @@ class StallThresholds:
     following_error_min_effort: float = 0.4
     heartbeat_timeout: float = 0.35
     max_sample_gap: float = 0.05
+    drive_heartbeat_period: float = 0.1
+    feedback_period: float = 0.01
 
     _RANGES: ClassVar[dict[str, tuple[float, float]]] = {
         "following_error_window": (1e-6, 10.0),
@@ -142,6 +179,8 @@ class StallThresholds:
         "following_error_min_effort": (0.0, 1000.0),
         "heartbeat_timeout": (1e-3, 60.0),
         "max_sample_gap": (1e-3, 10.0),
+        "drive_heartbeat_period": (1e-3, 10.0),
+        "feedback_period": (1e-4, 1.0),
     }
 
     def __post_init__(self) -> None:
@@ -153,6 +192,27 @@ class StallThresholds:
             raise ValueError(
                 f"following_error_min_effort = {self.following_error_min_effort!r} N m must "
                 f"be below stall_effort = {self.stall_effort!r} N m")
+        if self.heartbeat_timeout < 2.0 * self.drive_heartbeat_period:
+            raise ValueError(
+                f"heartbeat_timeout = {self.heartbeat_timeout!r} s must be at least twice the "
+                f"drives' heartbeat period drive_heartbeat_period = "
+                f"{self.drive_heartbeat_period!r} s (a heartbeat may come a period late)")
+        if self.max_sample_gap < 2.0 * self.feedback_period:
+            raise ValueError(
+                f"max_sample_gap = {self.max_sample_gap!r} s must be at least twice the "
+                f"bridge's feedback_period = {self.feedback_period!r} s (else every sample "
+                "restarts the evidence and no stall is ever seen)")
+
+    @property
+    def observer_gap(self) -> float:
+        """Longest gap in the bridge's feedback that keeps its heartbeat ages trusted, s.
+
+        A stall of the bridge (or of this process) of ``g`` inflates the heartbeat ages it
+        reports by up to ``g``; the normal age reaches ``drive_heartbeat_period``, so half
+        the remaining margin to ``heartbeat_timeout`` (at least ``max_sample_gap``).
+        """
+        return max(self.max_sample_gap,
+                   0.5 * (self.heartbeat_timeout - self.drive_heartbeat_period))
 
     @classmethod
     def ranges(cls) -> dict[str, tuple[float, float]]:
@@ -229,6 +289,13 @@ class DriveReport:
         Seconds since the drive's last heartbeat; ``inf`` when never heard.
     position : float
         Measured θ, rad (NaN when unknown).
+    enable_requested : bool or None
+        The bridge wants the drive in OPERATION ENABLED (None: not reported).
+    dropped_out : str
+        Why the drive left operation while enabled (the bridge's ``dropped out``, held
+        until recover), or "".
+    boot_count : int or None
+        Boot-ups the bridge has seen from the drive.
     """
 
     cia402_state: str | None = None
@@ -238,6 +305,9 @@ class DriveReport:
     emcy_active: bool = False
     heartbeat_age: float = math.inf
     position: float = math.nan
+    enable_requested: bool | None = None
+    dropped_out: str = ""
+    boot_count: int | None = None
 
     @property
     def faulted(self) -> bool:
@@ -256,37 +326,72 @@ class DriveReport:
 
     @property
     def blocking_emcy(self) -> bool:
-        """An active EMCY 0x8611 or 0x7121."""
+        """An active EMCY 0x7121: the drive reports its motor blocked."""
         return self.emcy_active and self.emcy_code in BLOCKING_EMCY_CODES
 
-    def fault(self, heartbeat_timeout: float) -> tuple[StallCause, str] | None:
-        """Why this report says the motor does not move, or None.
+    @property
+    def operation_enabled(self) -> bool:
+        """The drive is in OPERATION ENABLED."""
+        return self.cia402_state == "OPERATION_ENABLED"
+
+    def fault(self, heartbeat_timeout: float | None = None) -> tuple[StallCause, str] | None:
+        """Why this report says the motor is stuck (only EMCY 0x7121), or None.
 
         Parameters
         ----------
-        heartbeat_timeout : float
-            Heartbeat age beyond which the drive is dead, s.
+        heartbeat_timeout : float, optional
+            Unused; kept so that callers of the former signature still work.
 
         Returns
         -------
         (StallCause, str) or None
-            The first applying cause (EMCY, fault state, statusword, heartbeat) and a
-            human-readable description.
         """
         if self.blocking_emcy:
-            what = "motor blocked" if self.emcy_code == cp.EMCY_MOTOR_BLOCKED \
-                else "following error"
-            return StallCause.EMCY, f"EMCY 0x{self.emcy_code:04X} {what}"
+            return StallCause.EMCY, f"EMCY 0x{self.emcy_code:04X} motor blocked"
+        return None
+
+    def drive_fault(self, heartbeat_timeout: float, heartbeat_trusted: bool = True
+                    ) -> tuple[DriveFaultKind, str] | None:
+        """The drive fault (not a stuck motor) this report shows, or None.
+
+        Parameters
+        ----------
+        heartbeat_timeout : float
+            Heartbeat age beyond which the drive has a communication fault, s.
+        heartbeat_trusted : bool
+            Whether the heartbeat age may count (false while the reporting bridge was seen
+            stalled: its ages then grow for every drive).
+
+        Returns
+        -------
+        (DriveFaultKind, str) or None
+            The first that applies: a reboot while enabled, a FAULT state, a drop out of
+            operation, an active EMCY, statusword bit 13, a lost heartbeat.
+        """
+        emcy = None
+        if self.emcy_active and self.emcy_code is not None and self.emcy_code != 0:
+            emcy = self.emcy_code
+        communication = emcy is not None and \
+            emcy & _COMMUNICATION_EMCY_MASK == _COMMUNICATION_EMCY_CLASS
+        if self.dropped_out.startswith("rebooted"):
+            return DriveFaultKind.REBOOT, f"drive rebooted while enabled ({self.dropped_out})"
         if self.faulted:
-            text = f"drive in {self.cia402_state}"
-            if self.emcy_active and self.emcy_code is not None:
-                text += f" (EMCY 0x{self.emcy_code:04X})"
-            return StallCause.DRIVE_FAULT, text
+            if emcy is None:
+                return DriveFaultKind.DRIVE_FAULT, (f"drive in {self.cia402_state} "
+                                                    "(no EMCY received)")
+            kind = DriveFaultKind.COMMUNICATION if communication else DriveFaultKind.DRIVE_FAULT
+            return kind, f"drive in {self.cia402_state} (EMCY 0x{emcy:04X})"
+        if self.dropped_out:
+            return DriveFaultKind.DRIVE_FAULT, f"dropped out of operation ({self.dropped_out})"
+        if emcy is not None and emcy not in BLOCKING_EMCY_CODES:
+            kind = DriveFaultKind.COMMUNICATION if communication else DriveFaultKind.DRIVE_FAULT
+            return kind, f"active EMCY 0x{emcy:04X}"
         if self.following_error_bit:
-            return StallCause.STATUSWORD, "following error reported (statusword bit 13)"
-        if math.isfinite(self.heartbeat_age) and self.heartbeat_age > heartbeat_timeout:
-            return StallCause.HEARTBEAT, (f"heartbeat lost ({self.heartbeat_age:.2f} s old); "
-                                          "stuck angle = last measured")
+            return DriveFaultKind.DRIVE_FAULT, "following error reported (statusword bit 13)"
+        if heartbeat_trusted and math.isfinite(self.heartbeat_age) \
+                and self.heartbeat_age > heartbeat_timeout:
+            return DriveFaultKind.COMMUNICATION, (f"heartbeat lost ({self.heartbeat_age:.2f} s "
+                                                  "old)")
         return None
 
 
@@ -314,7 +419,9 @@ def drive_report_from_values(values: Mapping[str, str]) -> DriveReport:
     Keys used (as ``canfield_ros.can_bridge`` writes them): ``CiA 402 state``,
     ``statusword`` and ``controlword`` (hex), ``last EMCY`` (``"0x7121 motor blocked"``,
     with ``" (cleared)"`` once recovered, or ``"none"``), ``heartbeat age (s)`` (or
-    ``"never"``), ``position (rad)``. Missing or unreadable values are unknown.
+    ``"never"``), ``position (rad)``, ``enable requested`` (``true``/``false``),
+    ``dropped out`` (``no`` or why), ``boot-ups seen``. Missing or unreadable values are
+    unknown.
 
     Parameters
     ----------
@@ -335,7 +442,12 @@ def drive_report_from_values(values: Mapping[str, str]) -> DriveReport:
         emcy_active = emcy_code is not None and not emcy_text.endswith("(cleared)")
     age_text = values.get("heartbeat age (s)")
     age = math.inf if age_text in (None, "never") else _parse_float(age_text, math.inf)
+    requested = values.get("enable requested")
+    dropped = (values.get("dropped out") or "").strip()
     return DriveReport(
+        enable_requested=None if requested is None else requested.strip().lower() == "true",
+        dropped_out="" if dropped in ("", "no") else dropped,
+        boot_count=_parse_int(values.get("boot-ups seen")),
         cia402_state=state,
         statusword=_parse_int(values.get("statusword")),
         controlword=_parse_int(values.get("controlword")),
@@ -379,6 +491,27 @@ class Stall:
         return self.detected - self.onset
 
 
+@dataclass(frozen=True)
+class DriveFault:
+    """A drive fault that is not a stuck motor (held while the drive's report shows it).
+
+    Attributes
+    ----------
+    motor : int
+        1, 2 or 3.
+    kind : DriveFaultKind
+    description : str
+        Human-readable, e.g. ``"drive in FAULT (EMCY 0x8130)"``.
+    since : float
+        Time of the first report that showed it, s.
+    """
+
+    motor: int
+    kind: DriveFaultKind
+    description: str
+    since: float
+
+
 @dataclass
 class _MotorTrack:
     last_time: float = math.nan
@@ -419,12 +552,52 @@ class StallDetector:
     _tracks: list[_MotorTrack] = field(
         default_factory=lambda: [_MotorTrack() for _ in range(MOTOR_COUNT)], repr=False)
     _stalls: dict[int, Stall] = field(default_factory=dict, repr=False)
+    _drive_faults: dict[int, DriveFault] = field(default_factory=dict, repr=False)
+    # The bridge's feedback: time of the last sample, and the start of the current run of
+    # samples without a gap longer than thresholds.observer_gap.
+    _feedback_time: float = field(default=math.nan, repr=False)
+    _live_since: float = field(default=math.nan, repr=False)
 
     # ------------------------------------------------------------------ state
     @property
     def stalls(self) -> tuple[Stall, ...]:
         """Latched stalls in the order they were detected."""
         return tuple(self._stalls.values())
+
+    @property
+    def drive_faults(self) -> tuple[DriveFault, ...]:
+        """Drive faults (not stuck motors) the latest reports show, motor order."""
+        return tuple(self._drive_faults[m] for m in sorted(self._drive_faults))
+
+    def drive_fault(self, motor: int) -> DriveFault | None:
+        """The drive fault of ``motor`` (1..3) the latest report shows, or None."""
+        return self._drive_faults.get(_check_motor(motor))
+
+    def heartbeat_trusted(self, time: float) -> bool:
+        """Whether a heartbeat age reported at ``time`` counts as evidence.
+
+        Only when the bridge's feedback ran without a gap longer than
+        ``thresholds.observer_gap`` for the whole ``heartbeat_timeout`` before ``time`` and
+        up to it (the report and its feedback come on different topics, so up to that gap
+        apart): a stalled bridge, or a stalled monitor that lost samples, inflates every
+        drive's heartbeat age.
+        """
+        limits = self.thresholds
+        if not (math.isfinite(self._live_since) and math.isfinite(self._feedback_time)):
+            return False
+        return (self._live_since <= time - limits.heartbeat_timeout
+                and time - self._feedback_time <= limits.observer_gap)
+
+    def restart_evidence(self) -> None:
+        """Restart every run of mechanical evidence and of the bridge's liveness.
+
+        For an observer that noticed its own lateness: what it measured across its stall
+        is no evidence against a drive.
+        """
+        for track in self._tracks:
+            track.restart()
+            track.last_time = math.nan
+        self._live_since = math.nan
 
     def stall(self, motor: int) -> Stall | None:
         """The latched stall of ``motor`` (1..3), or None."""
@@ -450,9 +623,12 @@ class StallDetector:
         """
         track = self._tracks[_check_motor(motor) - 1]
         if track.report is not None:
-            fault = track.report.fault(self.thresholds.heartbeat_timeout)
+            fault = track.report.fault()
             if fault is not None:
                 return fault[1]
+        drive_fault = self._drive_faults.get(_check_motor(motor))
+        if drive_fault is not None:
+            return f"{drive_fault.kind.value}: {drive_fault.description}"
         if track.error_since is not None:
             return f"following error {track.error:.3f} rad at zero velocity"
         if track.torque_since is not None:
@@ -482,6 +658,9 @@ class StallDetector:
         """
         limits = self.thresholds
         t = float(sample.time)
+        if not t - self._feedback_time <= limits.observer_gap:  # also the first (NaN)
+            self._live_since = t
+        self._feedback_time = t
         latched: list[Stall] = []
         for index, track in enumerate(self._tracks):
             position = float(sample.position[index])
@@ -565,11 +744,13 @@ class StallDetector:
         Returns
         -------
         list of Stall
-            The stall this report latched, if any. A fault reported while the latest
-            feedback still shows the motor moving (the report overtook the feedback, or
-            the drive is braking) is latched by :meth:`update_feedback` at the first
-            standstill sample, so that the stuck angle is where the motor stands, or after
-            ``REPORT_SETTLE_TIMEOUT`` at the latest.
+            The stall this report latched, if any (only EMCY 0x7121 makes one). A
+            blockage reported while the latest feedback still shows the motor moving (the
+            report overtook the feedback, or the drive is braking) is latched by
+            :meth:`update_feedback` at the first standstill sample, so that the stuck
+            angle is where the motor stands, or after ``REPORT_SETTLE_TIMEOUT`` at the
+            latest. Any other fault the report shows is held in :attr:`drive_faults`
+            (replaced by every report of the drive: it clears once the drive is healthy).
         """
         motor = _check_motor(motor)
         time = float(time)
@@ -578,9 +759,18 @@ class StallDetector:
         track = self._tracks[motor - 1]
         track.report = report
         track.report_time = time
+        drive_fault = report.drive_fault(self.thresholds.heartbeat_timeout,
+                                         self.heartbeat_trusted(time))
+        if drive_fault is None:
+            self._drive_faults.pop(motor, None)
+        else:
+            kind, description = drive_fault
+            held = self._drive_faults.get(motor)
+            since = held.since if held is not None and held.kind is kind else time
+            self._drive_faults[motor] = DriveFault(motor, kind, description, since)
         if motor in self._stalls:
             return []
-        fault = report.fault(self.thresholds.heartbeat_timeout)
+        fault = report.fault()
         if fault is None:
             return []
         cause, description = fault
@@ -589,7 +779,7 @@ class StallDetector:
         moving = math.isfinite(track.velocity) and \
             abs(track.velocity) >= self.thresholds.stall_velocity
         recent = time - track.last_time <= self.thresholds.max_sample_gap
-        if cause is not StallCause.HEARTBEAT and moving and recent:
+        if moving and recent:
             return []  # latched at the first standstill sample
         return [self._latch_report(motor, time)]
 
@@ -599,16 +789,13 @@ class StallDetector:
         assert track.pending is not None
         cause, description, time = track.pending
         track.pending = None
-        if cause is StallCause.HEARTBEAT:
-            onset = time - track.report.heartbeat_age  # the last heartbeat heard
-        else:
-            candidates = [time]
-            candidates += [since for since in (track.error_since, track.torque_since)
-                           if since is not None]
-            if track.standstill_since is not None and track.stopped_from_motion and \
-                    track.standstill_since >= time - REPORT_ONSET_LOOKBACK:
-                candidates.append(track.standstill_since)  # e.g. jammed during a slew
-            onset = min(candidates)
+        candidates = [time]
+        candidates += [since for since in (track.error_since, track.torque_since)
+                       if since is not None]
+        if track.standstill_since is not None and track.stopped_from_motion and \
+                track.standstill_since >= time - REPORT_ONSET_LOOKBACK:
+            candidates.append(track.standstill_since)  # e.g. jammed during a slew
+        onset = min(candidates)
         stall = Stall(motor, self.last_position(motor), cause, description, onset,
                       max(detected, time))
         self._stalls[motor] = stall

@@ -9,8 +9,10 @@
     stall_effort: 3.8                 # |effort| at or above this: torque saturated [N m]
     torque_timeout: 0.01              # saturated torque at standstill this long: stuck [s]
     following_error_min_effort: 0.4   # following error counts only with this torque [N m]
-    heartbeat_timeout: 0.35           # drive heartbeat older than this: dead, stuck [s]
+    heartbeat_timeout: 0.35           # drive heartbeat older than this: communication fault [s]
     max_sample_gap: 0.05              # feedback gap that restarts the evidence [s]
+    drive_heartbeat_period: 0.1       # drives' heartbeat, = drives.yaml heartbeat_period_ms / 1000 [s]
+    feedback_period: 0.01             # bridge's joint_states period, = can_bridge sync_period [s]
     base_frame_id: canfield_base      # frame of the workspace cloud and marker (read-only)
     workspace_tilt_samples: 45        # workspace grid over the hemisphere (read-only)
     workspace_azimuth_samples: 180

@@ -397,9 +397,15 @@ def test_runtime_parameter_changes_are_validated(system):
         (Parameter("plunge_limits.upper", value=0.2), "plunge_upper"),
         (Parameter("home_pointing", value=[0.9, 0.0, 0.05]), "home_pointing"),
         (Parameter("base_frame_id", value=""), "base_frame_id"),
-        (Parameter("max_tilt", value=5.0), ""),  # outside the descriptor's range
-        (Parameter("reference_arm", value=4), ""),
+        (Parameter("max_tilt", value=5.0), "out of range"),  # outside the descriptor's range
+        (Parameter("reference_arm", value=4), "out of range"),
         (Parameter("geometry.b", value=0.1), "read-only"),
+        # Issue 11, item 6: in-range values that overflowed the planner into an accepted
+        # plan that did not move, or made a 300,000-point plan.
+        (Parameter("max_velocity", value=[1e308] * 3), "max_velocity"),
+        (Parameter("max_acceleration", value=[1e308] * 3), "max_acceleration"),
+        (Parameter("max_velocity", value=[0.01] * 3), "MAX_PLAN_POINTS"),
+        (Parameter("max_slew_rate", value=0.005), "MAX_PLAN_POINTS"),
     ]
     for parameter, word in cases:
         before = node.get_parameter(parameter.name).value

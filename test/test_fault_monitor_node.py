@@ -24,7 +24,7 @@ CONFIG = Path(__file__).resolve().parent.parent / 'config'
 JOINTS = ['theta1', 'theta2', 'theta3']
 FAULT_KEYS = ['motor', 'stuck_angle', 'stuck_motors', 'stuck_angles', 'cause', 'time',
               'detection_latency', 'reachable_fraction', 'tilt_range', 'azimuth_range',
-              'plunge_range']
+              'plunge_range', 'fault_class', 'faulted_motors', 'drive_faults']
 
 
 def test_parameter_defaults_equal_the_config_files():
@@ -308,7 +308,8 @@ def test_drive_report_clear_fault_and_heartbeat(probe):
     probe.wait_for(lambda: len(probe.faults) >= 2 and len(probe.clouds) >= 2, what='fault')
     values = probe.fault_values()
     assert values['motor'] == '1' and values['cause'] == 'EMCY 0x7121 motor blocked'
-    assert float(values['stuck_angle']) == 2.1
+    assert float(values['stuck_angle']) == 2.1 and values['fault_class'] == 'stuck'
+    assert values['faulted_motors'] == ''  # the stuck motor's drive fault is no hold
     np.testing.assert_allclose(cloud_points(probe.clouds[-1]), expected_points(1, 2.1),
                                atol=1e-6)
     # Refused while the drive still reports the fault.
@@ -324,17 +325,42 @@ def test_drive_report_clear_fault_and_heartbeat(probe):
     probe.wait_for(lambda: len(probe.clouds) >= 3, what='nominal again')
     np.testing.assert_allclose(cloud_points(probe.clouds[-1]), expected_points(), atol=1e-6)
     assert probe.fault_values()['motor'] == ''
-    # A drive that stops sending heartbeats is stuck where it was last measured.
-    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus as Status, KeyValue
-
-    array = DiagnosticArray(status=[Status(name='canfield/can_bridge: motor3', values=[
-        KeyValue(key='CiA 402 state', value='OPERATION_ENABLED'),
-        KeyValue(key='heartbeat age (s)', value='0.600')])])
-    probe.diagnostics_pub.publish(array)
-    probe.wait_for(lambda: probe.fault_values()['motor'] == '3', what='heartbeat fault')
+    # A drive that stops sending heartbeats has a communication fault, not a stuck motor
+    # (issue 11, item 2): the workspace stays nominal. Its age counts once the bridge's
+    # feedback has run for the heartbeat time-out.
+    clouds = len(probe.clouds)
+    probe.cycles(0.5, at_rest, [0, 0, 0], at_rest)
+    probe.report(3, **{'heartbeat age (s)': '0.600'})
+    probe.wait_for(lambda: probe.fault_values()['faulted_motors'] == '3', what='heartbeat fault')
     values = probe.fault_values()
-    assert values['cause'].startswith('heartbeat lost') and float(values['stuck_angle']) == 1.9
-    assert float(values['detection_latency']) >= 0.6 - 1e-6
+    assert level(probe.faults[-1]) == DiagnosticStatus.ERROR[0]
+    assert values['fault_class'] == 'communication' and values['motor'] == ''
+    assert values['drive_faults'] == '3: communication: heartbeat lost (0.60 s old)'
+    assert 'not a stuck motor' in probe.faults[-1].message
+    response = probe.clear()
+    assert not response.success and 'heartbeat lost' in response.message
+    # Heard again: the fault clears by itself; the workspace never changed.
+    probe.cycles(0.05, at_rest, [0, 0, 0], at_rest)
+    probe.report(3)
+    probe.wait_for(lambda: level(probe.faults[-1]) == DiagnosticStatus.OK[0], what='healed')
+    assert probe.fault_values()['faulted_motors'] == '' and len(probe.clouds) == clouds
+
+
+def test_a_heartbeat_age_from_a_stalled_bridge_is_no_fault(probe):
+    """Issue 11, item 1: a report whose feedback stopped (the bridge stalled) ages every
+    drive; no fault, no stuck motor."""
+    probe.wait_for(lambda: probe.clouds, what='nominal cloud')
+    at_rest = [2.1, 1.6, 1.9]
+    probe.cycles(0.5, at_rest, [0, 0, 0], at_rest)
+    time.sleep(0.9)  # the bridge is stalled: no feedback
+    for motor in (1, 2, 3):
+        probe.report(motor, **{'heartbeat age (s)': '0.950'})
+    probe.cycles(0.2, at_rest, [0, 0, 0], at_rest)
+    for motor in (1, 2, 3):
+        probe.report(motor, **{'heartbeat age (s)': '0.400'})
+    probe.cycles(0.1, at_rest, [0, 0, 0], at_rest)
+    assert len(probe.faults) == 1 and len(probe.clouds) == 1
+    assert probe.fault_values()['faulted_motors'] == ''
 
 
 def test_two_stuck_motors_fix_the_joint(probe):
@@ -343,7 +369,8 @@ def test_two_stuck_motors_fix_the_joint(probe):
     probe.cycles(0.1, at_rest, [0, 0, 0], at_rest, effort=[4.0, 0.0, 0.0])
     probe.wait_for(lambda: probe.fault_values()['motor'] == '1', what='first fault')
     first = probe.fault_values()
-    probe.report(3, CiA_402_state='FAULT', last_EMCY='0x8611 following error')
+    probe.cycles(0.05, at_rest, [0, 0, 0], at_rest, effort=[4.0, 0.0, 0.0])
+    probe.report(3, CiA_402_state='FAULT', last_EMCY='0x7121 motor blocked')
     probe.wait_for(lambda: probe.fault_values()['stuck_motors'] == '1,3', what='second fault')
     probe.wait_for(lambda: probe.clouds[-1].width == 0, what='empty cloud')
     values = probe.fault_values()
@@ -371,7 +398,13 @@ def test_runtime_parameter_changes_are_validated(probe):
     result = monitor.set_parameters([Parameter('geometry.l', value=0.2)])[0]
     assert not result.successful
     result = monitor.set_parameters([Parameter('workspace_tilt_samples', value=10)])[0]
-    assert not result.successful
+    assert not result.successful and 'read-only' in result.reason
+    # Issue 11, item 6: in range, but faster than the heartbeats it watches.
+    result = monitor.set_parameters([Parameter('heartbeat_timeout', value=0.001)])[0]
+    assert not result.successful and 'drive_heartbeat_period' in result.reason
+    result = monitor.set_parameters([Parameter('max_sample_gap', value=0.01)])[0]
+    assert not result.successful and 'feedback_period' in result.reason
+    assert monitor.detector.thresholds.heartbeat_timeout == 0.35
 
 
 def test_bad_start_up_parameters_raise_value_errors(ros_context):
@@ -380,6 +413,7 @@ def test_bad_start_up_parameters_raise_value_errors(ros_context):
     from canfield_ros.fault_monitor import FaultMonitorNode
 
     for name, value, match in (('following_error_min_effort', 3.9, 'stall_effort'),
+                               ('heartbeat_timeout', 0.001, 'drive_heartbeat_period'),
                                ('plunge_limits.upper', 0.5, 'plunge'),
                                ('base_frame_id', '', 'base_frame_id')):
         with pytest.raises(ValueError, match=match):

@@ -11,8 +11,8 @@ from hypothesis import strategies as st
 
 from canfield_ros.drive_model import MotorModelParameters
 from canfield_ros.setpoint_stream import MotionLimits, SetpointStream
-from canfield_ros.stall_detector import (DriveReport, FeedbackSample, StallCause,
-                                         StallDetector, StallThresholds,
+from canfield_ros.stall_detector import (DriveFaultKind, DriveReport, FeedbackSample,
+                                         StallCause, StallDetector, StallThresholds,
                                          drive_report_from_values)
 
 PERIOD = 0.01            # 100 Hz SYNC
@@ -142,6 +142,15 @@ def test_thresholds_validate_and_name_the_bad_value():
         StallThresholds(following_error_min_effort=5.0, stall_effort=4.0)
     with pytest.raises(ValueError, match='unknown'):
         StallThresholds().updated(window=0.1)
+    # Issue 11, item 6: in range, but faster than the heartbeats and the feedback the
+    # detector watches (instant false alarms, or no evidence ever).
+    with pytest.raises(ValueError, match=r'heartbeat_timeout = 0.001 s must be at least '
+                                         r'twice .* drive_heartbeat_period = 0.1 s'):
+        StallThresholds(heartbeat_timeout=0.001)
+    with pytest.raises(ValueError, match='heartbeat_timeout'):
+        StallThresholds().updated(drive_heartbeat_period=0.2)
+    with pytest.raises(ValueError, match=r'max_sample_gap = 0.015 s must be at least twice'):
+        StallThresholds(max_sample_gap=0.015)
     assert StallThresholds().updated(stall_velocity=0.1).stall_velocity == 0.1
 
 
@@ -166,44 +175,81 @@ BRIDGE_VALUES = {
 def test_drive_report_parses_the_bridge_values():
     report = drive_report_from_values(BRIDGE_VALUES)
     assert report == DriveReport('OPERATION_ENABLED', 0x1237, 0x000F, None, False, 0.042,
-                                 1.2345)
+                                 1.2345, enable_requested=True)
     assert not report.faulted and not report.halted and not report.following_error_bit
-    assert report.fault(0.35) is None
+    assert report.fault() is None and report.drive_fault(0.35) is None
     blocked = drive_report_from_values({**BRIDGE_VALUES, 'CiA 402 state': 'FAULT',
                                         'last EMCY': '0x7121 motor blocked'})
     assert blocked.emcy_code == 0x7121 and blocked.emcy_active and blocked.blocking_emcy
-    assert blocked.fault(0.35) == (StallCause.EMCY, 'EMCY 0x7121 motor blocked')
+    assert blocked.fault() == (StallCause.EMCY, 'EMCY 0x7121 motor blocked')
     cleared = drive_report_from_values({**BRIDGE_VALUES,
                                         'last EMCY': '0x7121 motor blocked (cleared)'})
     assert cleared.emcy_code == 0x7121 and not cleared.emcy_active
-    assert cleared.fault(0.35) is None
+    assert cleared.fault() is None and cleared.drive_fault(0.35) is None
     never = drive_report_from_values({**BRIDGE_VALUES, 'heartbeat age (s)': 'never',
                                       'statusword': '-', 'controlword': 'garbage'})
     assert never.heartbeat_age == math.inf and never.statusword is None
-    assert never.controlword is None and never.fault(0.35) is None
+    assert never.controlword is None and never.fault() is None
+    rebooted = drive_report_from_values({**BRIDGE_VALUES, 'boot-ups seen': '2',
+                                         'dropped out': 'rebooted while enabled'})
+    assert rebooted.boot_count == 2 and rebooted.dropped_out == 'rebooted while enabled'
+    assert drive_report_from_values({**BRIDGE_VALUES, 'dropped out': 'no'}).dropped_out == ''
     assert drive_report_from_values({}) == DriveReport()
 
 
-@pytest.mark.parametrize('values, cause', [
-    ({'last EMCY': '0x8611 following error'}, StallCause.EMCY),
-    ({'CiA 402 state': 'FAULT', 'last EMCY': '0x8130 heartbeat'}, StallCause.DRIVE_FAULT),
-    ({'CiA 402 state': 'FAULT_REACTION_ACTIVE'}, StallCause.DRIVE_FAULT),
-    ({'statusword': '0x2237'}, StallCause.STATUSWORD),
-    ({'heartbeat age (s)': '0.500'}, StallCause.HEARTBEAT),
+@pytest.mark.parametrize('values, kind, words', [
+    # Issue 11, item 2: the drives fault on a lost master heartbeat; no stuck motor.
+    ({'CiA 402 state': 'FAULT', 'last EMCY': '0x8130 heartbeat'}, DriveFaultKind.COMMUNICATION,
+     'EMCY 0x8130'),
+    ({'CiA 402 state': 'FAULT'}, DriveFaultKind.DRIVE_FAULT, 'no EMCY received'),
+    ({'CiA 402 state': 'FAULT_REACTION_ACTIVE'}, DriveFaultKind.DRIVE_FAULT,
+     'FAULT_REACTION_ACTIVE'),
+    ({'CiA 402 state': 'FAULT', 'last EMCY': '0x8611 following error'},
+     DriveFaultKind.DRIVE_FAULT, 'EMCY 0x8611'),
+    ({'last EMCY': '0x8611 following error'}, DriveFaultKind.DRIVE_FAULT, 'active EMCY 0x8611'),
+    ({'last EMCY': '0x8140 recovered from bus-off'}, DriveFaultKind.COMMUNICATION, '0x8140'),
+    ({'statusword': '0x2237'}, DriveFaultKind.DRIVE_FAULT, 'statusword bit 13'),
+    ({'heartbeat age (s)': '0.500'}, DriveFaultKind.COMMUNICATION, 'heartbeat lost'),
+    # Issue 11, item 3: a quick reboot drops the drive out of control in the bridge.
+    ({'CiA 402 state': 'unknown', 'enable requested': 'false', 'boot-ups seen': '1',
+      'dropped out': 'rebooted while enabled (power loss?): call recover'},
+     DriveFaultKind.REBOOT, 'rebooted while enabled'),
+    ({'CiA 402 state': 'SWITCH_ON_DISABLED', 'enable requested': 'false',
+      'dropped out': 'left OPERATION ENABLED (SWITCH_ON_DISABLED): call recover'},
+     DriveFaultKind.DRIVE_FAULT, 'dropped out of operation'),
 ])
-def test_each_drive_report_cause(values, cause):
+def test_each_drive_fault_kind_is_a_drive_fault_not_a_stuck_motor(values, kind, words):
     report = drive_report_from_values({**BRIDGE_VALUES, **values})
-    assert report.fault(0.35)[0] is cause
+    assert report.fault() is None
+    detector = StallDetector()
+    # The bridge's feedback has run for longer than the heartbeat time-out: its heartbeat
+    # ages count.
+    for k in range(100):
+        detector.update_feedback(FeedbackSample.from_arrays(9.0 + k * PERIOD, [1.0, 1.5, 2.0],
+                                                            [0, 0, 0], [1.0, 1.5, 2.0],
+                                                            [0, 0, 0]))
+    assert detector.update_drive_report(2, report, 10.0) == []
+    assert detector.stalls == ()
+    (fault,) = detector.drive_faults
+    assert (fault.motor, fault.kind, fault.since) == (2, kind, 10.0)
+    assert words in fault.description
+    assert detector.evidence(2) == f'{kind.value}: {fault.description}'
+    # Held while the reports show it (since the first), cleared by a healthy report.
+    detector.update_drive_report(2, report, 10.1)
+    assert detector.drive_fault(2).since == 10.0
+    detector.update_drive_report(2, drive_report_from_values(BRIDGE_VALUES), 10.2)
+    assert detector.drive_faults == () and detector.evidence(2) is None
+
+
+def test_a_reported_blockage_is_a_stuck_motor():
+    report = drive_report_from_values({**BRIDGE_VALUES, 'CiA 402 state': 'FAULT',
+                                       'last EMCY': '0x7121 motor blocked'})
     detector = StallDetector()
     detector.update_feedback(FeedbackSample.from_arrays(9.99, [1.0, 1.5, 2.0], [0, 0, 0],
                                                         [1.0, 1.5, 2.0], [0, 0, 0]))
     (stall,) = detector.update_drive_report(2, report, 10.0)
-    assert stall.motor == 2 and stall.cause is cause and stall.angle == 1.5
-    assert stall.detected == 10.0
-    if cause is StallCause.HEARTBEAT:
-        assert stall.onset == pytest.approx(10.0 - 0.5)  # the last heartbeat heard
-    else:  # at rest since start-up: nothing earlier to point at
-        assert stall.onset == 10.0
+    assert stall.motor == 2 and stall.cause is StallCause.EMCY and stall.angle == 1.5
+    assert stall.detected == 10.0 and stall.onset == 10.0  # at rest since start-up
     assert detector.update_drive_report(2, report, 10.1) == []  # latched once
 
 
@@ -228,12 +274,59 @@ def test_report_overtaking_the_feedback_latches_at_standstill():
     assert [s.detected for s in stalls] == [pytest.approx(0.51)]
 
 
+def feed(detector: StallDetector, start: float, end: float) -> None:
+    """Feedback every SYNC period from ``start`` to ``end`` (s), at rest."""
+    for k in range(int(round((end - start) / PERIOD)) + 1):
+        detector.update_feedback(FeedbackSample.from_arrays(
+            start + k * PERIOD, [1.0, 1.5, 2.0], [0, 0, 0], [1.0, 1.5, 2.0], [0, 0, 0]))
+
+
 def test_heartbeat_never_heard_and_fresh_are_not_faults():
     detector = StallDetector()
-    assert detector.update_drive_report(1, DriveReport(heartbeat_age=math.inf), 1.0) == []
-    assert detector.update_drive_report(1, DriveReport(heartbeat_age=0.3), 1.1) == []
-    assert detector.update_drive_report(1, DriveReport(heartbeat_age=0.36), 1.2)[0].cause \
-        is StallCause.HEARTBEAT
+    feed(detector, 0.0, 1.2)
+    detector.update_drive_report(1, DriveReport(heartbeat_age=math.inf), 1.0)
+    detector.update_drive_report(1, DriveReport(heartbeat_age=0.3), 1.1)
+    assert detector.drive_faults == ()
+    detector.update_drive_report(1, DriveReport(heartbeat_age=0.36), 1.2)
+    assert detector.drive_fault(1).kind is DriveFaultKind.COMMUNICATION
+    assert detector.stalls == ()
+
+
+@pytest.mark.parametrize('stall', [0.3, 0.9])
+def test_a_stalled_bridge_is_no_evidence_against_its_drives(stall):
+    """Issue 11, item 1: while the bridge is stalled its heartbeat ages grow for every
+    drive; they count only after its feedback has run without a gap for the time-out."""
+    detector = StallDetector()
+    feed(detector, 0.0, 2.0)
+    # The bridge stops at 2.0 s and resumes: its first report has every age grown.
+    resumed = 2.0 + stall
+    for motor in (1, 2, 3):
+        detector.update_drive_report(motor, DriveReport('OPERATION_ENABLED',
+                                                        heartbeat_age=stall + 0.05), resumed)
+    assert detector.drive_faults == () and detector.stalls == ()
+    feed(detector, resumed, resumed + 0.2)
+    for motor in (1, 2, 3):  # the queue not yet drained: still old ages
+        detector.update_drive_report(motor, DriveReport('OPERATION_ENABLED',
+                                                        heartbeat_age=stall), resumed + 0.2)
+    assert detector.drive_faults == ()
+    # A drive that is really silent is reported once the bridge has run long enough.
+    feed(detector, resumed + 0.2, resumed + 0.5)
+    detector.update_drive_report(2, DriveReport('OPERATION_ENABLED', heartbeat_age=0.5),
+                                 resumed + 0.5)
+    assert [f.motor for f in detector.drive_faults] == [2]
+    assert detector.stalls == ()
+
+
+def test_a_report_without_current_feedback_does_not_count_its_heartbeat():
+    detector = StallDetector()
+    detector.update_drive_report(1, DriveReport('OPERATION_ENABLED', heartbeat_age=5.0), 1.0)
+    assert detector.drive_faults == ()  # nothing seen of the bridge's feedback yet
+    feed(detector, 1.0, 2.0)
+    detector.update_drive_report(1, DriveReport('OPERATION_ENABLED', heartbeat_age=5.0), 2.5)
+    assert detector.drive_faults == ()  # the feedback stopped 0.5 s before the report
+    assert detector.heartbeat_trusted(2.0) and not detector.heartbeat_trusted(2.5)
+    detector.restart_evidence()  # the observer's own stall
+    assert not detector.heartbeat_trusted(2.0)
 
 
 def test_report_onset_is_the_standstill_that_began_just_before():
