@@ -229,16 +229,58 @@ def test_blockage_at_rest_is_detected(scenario, motor, angle, reported):
     assert ('EMCY 0x7121' in values['cause']) == reported
 
 
-def test_heartbeat_loss_is_a_stuck_motor_at_the_last_measured_angle(scenario):
+def check_drive_fault(scenario: Scenario, motor: int, kind: str, timeout: float = 3.0
+                      ) -> dict[str, str]:
+    """The fault names ``motor``'s drive fault of ``kind``; no motor stuck, no new cloud."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    clouds = len(scenario.clouds)
+    scenario.wait_for(lambda: str(motor) in scenario.values()['faulted_motors'].split(','),
+                      timeout, f'a drive fault of motor {motor}')
+    values = scenario.values()
+    assert scenario.level() == DiagnosticStatus.ERROR[0]
+    assert values['stuck_motors'] == '' and values['motor'] == '', values
+    assert f'{motor}: {kind}: ' in values['drive_faults'], values
+    assert values['fault_class'] == kind or ',' in values['faulted_motors'], values
+    time.sleep(0.2)
+    assert len(scenario.clouds) == clouds, 'the workspace changed on a drive fault'
+    return values
+
+
+def test_heartbeat_loss_is_a_communication_fault_not_a_stuck_motor(scenario):
+    """Issue 11, item 2: a silent drive is a communication fault (held until it is heard
+    again and recovered); the workspace stays nominal."""
     scenario.enable()
     scenario.command([2.0, 1.8, 2.0])
     scenario.wait_until_at([2.0, 1.8, 2.0])
     time.sleep(0.1)
-    last = scenario.true_angle(2)
+    lost_at = time.monotonic()
     scenario.sim.drive(2).inject_heartbeat_loss()
-    values = check_fault_and_workspace(scenario, 2, last)
-    assert values['cause'].startswith('heartbeat lost')
-    assert 0.35 <= float(values['detection_latency']) < 1.0
+    values = check_drive_fault(scenario, 2, 'communication')
+    assert 'heartbeat lost' in values['drive_faults']
+    assert time.monotonic() - lost_at >= 0.35
+    response = scenario.call('clear_fault')
+    assert not response.success and 'heartbeat lost' in response.message
+
+
+def test_a_quick_reboot_mid_slew_is_reported_and_held(scenario):
+    """Issue 11, item 3: a drive power-cycled for 0.15 s mid-slew drops out of control in
+    the bridge; the monitor reports it (class reboot) until recover."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    scenario.enable()
+    scenario.wait_until_at([2.0, 2.0, 2.0])
+    scenario.command([2.0, 2.9, 2.0])
+    scenario.wait_for(lambda: scenario.true_angle(2) > 2.2, 3.0, 'the slew')
+    scenario.sim.drive(2).power_cycle(off_time=0.15)
+    values = check_drive_fault(scenario, 2, 'reboot')
+    assert 'rebooted while enabled' in values['drive_faults']
+    # Held (the bridge keeps the drive out of control) until recover.
+    time.sleep(0.5)
+    assert scenario.values()['faulted_motors'] == '2'
+    assert scenario.call('recover').success
+    scenario.wait_for(lambda: scenario.level() == DiagnosticStatus.OK[0], 3.0, 'fault OK')
+    assert scenario.values()['faulted_motors'] == '' and scenario.stuck() == ''
 
 
 def test_clear_fault_only_after_the_drive_recovered(scenario):
@@ -286,7 +328,6 @@ def test_two_stuck_motors_leave_no_workspace(scenario):
     scenario.wait_for(lambda: scenario.clouds[-1][1].width == 0, 2.0, 'an empty cloud')
 
 
-@pytest.mark.flaky(reruns=1)  # a scheduling stall on a loaded 2-core machine, not a bug
 def test_no_false_alarm_over_random_full_speed_slews_halt_and_enable(scenario):
     rng = np.random.default_rng(2)
     scenario.enable()
