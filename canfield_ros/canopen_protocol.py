@@ -58,6 +58,14 @@ __all__ = [
     'SDO_ABORT_OBJECT_DOES_NOT_EXIST', 'SDO_ABORT_LENGTH_MISMATCH',
     'SDO_ABORT_SUBINDEX_DOES_NOT_EXIST', 'SDO_ABORT_VALUE_RANGE', 'SDO_ABORT_GENERAL',
     'SDO_ABORT_DEVICE_STATE',
+    'SDO_ABORT_BLOCK_SIZE', 'SDO_ABORT_PDO_NOT_MAPPABLE', 'SDO_ABORT_PDO_LENGTH',
+    'SDO_ABORT_PARAMETER_INCOMPATIBLE', 'SDO_ABORT_LENGTH_TOO_HIGH', 'SDO_ABORT_LENGTH_TOO_LOW',
+    'SDO_ABORT_VALUE_TOO_HIGH', 'SDO_ABORT_VALUE_TOO_LOW', 'SDO_ABORT_MAX_LESS_THAN_MIN',
+    'SDO_ABORT_STORE', 'SDO_ABORT_LOCAL_CONTROL',
+    'SdoSegment', 'encode_sdo_segmented_download_request', 'encode_sdo_download_segment',
+    'encode_sdo_download_segment_response', 'encode_sdo_segmented_upload_response',
+    'encode_sdo_upload_segment_request', 'encode_sdo_upload_segment',
+    'decode_sdo_segment', 'sdo_command_specifier', 'EMCY_PDO_LENGTH',
     'Cia402State', 'Cia402Command', 'state_from_statusword', 'statusword_for_state',
     'command_from_controlword', 'next_state', 'controlword_toward', 'is_fault_reset_edge',
     'CW_SHUTDOWN', 'CW_SWITCH_ON', 'CW_ENABLE_OPERATION', 'CW_DISABLE_VOLTAGE',
@@ -655,6 +663,117 @@ def decode_sdo_response(data: bytes | bytearray | memoryview) -> SdoFrame:
         return SdoFrame(SdoKind.UPLOAD_RESPONSE, index, subindex,
                         _expedited_data(command, payload), size_indicated=bool(command & 0x01))
     raise ProtocolError(f'unsupported SDO response command 0x{command:02X}')
+
+
+# --------------------------------------------------------------------------------------
+# SDO: normal (segmented) transfers and more abort codes (CiA 301 7.2.4.3)
+# --------------------------------------------------------------------------------------
+SDO_ABORT_BLOCK_SIZE = 0x0504_0002
+SDO_ABORT_PDO_NOT_MAPPABLE = 0x0604_0041
+SDO_ABORT_PDO_LENGTH = 0x0604_0042
+SDO_ABORT_PARAMETER_INCOMPATIBLE = 0x0604_0043
+SDO_ABORT_LENGTH_TOO_HIGH = 0x0607_0012
+SDO_ABORT_LENGTH_TOO_LOW = 0x0607_0013
+SDO_ABORT_VALUE_TOO_HIGH = 0x0609_0031
+SDO_ABORT_VALUE_TOO_LOW = 0x0609_0032
+SDO_ABORT_MAX_LESS_THAN_MIN = 0x0609_0036
+SDO_ABORT_STORE = 0x0800_0020
+SDO_ABORT_LOCAL_CONTROL = 0x0800_0021
+
+#: EMCY "PDO not processed due to length error" (CiA 301).
+EMCY_PDO_LENGTH = 0x8210
+
+_SDO_TOGGLE = 0x10
+
+
+@dataclass(frozen=True)
+class SdoSegment:
+    """One segment of a normal (segmented) SDO transfer.
+
+    Attributes
+    ----------
+    toggle : int
+        The toggle bit, 0 or 1 (alternates from 0 with each segment).
+    data : bytes
+        0..7 data bytes.
+    last : bool
+        True on the last segment (bit ``c``: no more segments).
+    """
+
+    toggle: int
+    data: bytes
+    last: bool
+
+
+def sdo_command_specifier(data: bytes | bytearray | memoryview) -> int:
+    """Command specifier (bits 5-7 of byte 0) of an 8-byte SDO frame.
+
+    Raises
+    ------
+    ProtocolError
+        If ``data`` is not 8 bytes long.
+    """
+    return _checked_length('SDO', data, 8)[0] >> 5
+
+
+def encode_sdo_segmented_download_request(index: int, subindex: int, size: int) -> bytes:
+    """Initiate a segmented download of ``size`` bytes (size indicated), 8 bytes."""
+    return _sdo(0x21, index, subindex, struct.pack('<I', _checked_int(
+        'SDO size', size, 0, UINT32_MAX)))
+
+
+def _segment(command: int, toggle: int, data: bytes, last: bool) -> bytes:
+    data = bytes(data)
+    if len(data) > 7:
+        raise ValueError(f'SDO segment data must have 0..7 bytes, got {len(data)}')
+    toggle = _checked_int('SDO toggle bit', toggle, 0, 1)
+    return bytes([command | (toggle << 4) | ((7 - len(data)) << 1) | int(bool(last))]) + \
+        data.ljust(7, b'\x00')
+
+
+def encode_sdo_download_segment(toggle: int, data: bytes, last: bool) -> bytes:
+    """A download segment (client → server) with 0..7 ``data`` bytes, 8 bytes."""
+    return _segment(0x00, toggle, data, last)
+
+
+def encode_sdo_download_segment_response(toggle: int) -> bytes:
+    """The server's confirmation of a download segment, 8 bytes."""
+    return bytes([0x20 | (_checked_int('SDO toggle bit', toggle, 0, 1) << 4)]) + bytes(7)
+
+
+def encode_sdo_segmented_upload_response(index: int, subindex: int, size: int) -> bytes:
+    """The server's initiate-upload response of a segmented upload of ``size`` bytes."""
+    return _sdo(0x41, index, subindex, struct.pack('<I', _checked_int(
+        'SDO size', size, 0, UINT32_MAX)))
+
+
+def encode_sdo_upload_segment_request(toggle: int) -> bytes:
+    """The client's request for the next upload segment, 8 bytes."""
+    return bytes([0x60 | (_checked_int('SDO toggle bit', toggle, 0, 1) << 4)]) + bytes(7)
+
+
+def encode_sdo_upload_segment(toggle: int, data: bytes, last: bool) -> bytes:
+    """An upload segment (server → client) with 0..7 ``data`` bytes, 8 bytes."""
+    return _segment(0x00, toggle, data, last)
+
+
+def decode_sdo_segment(data: bytes | bytearray | memoryview) -> SdoSegment:
+    """Decode a download segment (client → server) or an upload segment (server → client).
+
+    Both have command specifier 0: toggle bit 4, unused bytes ``n`` in bits 1-3, ``c``
+    in bit 0.
+
+    Raises
+    ------
+    ProtocolError
+        Not 8 bytes, or not a segment (command specifier != 0).
+    """
+    raw = _checked_length('SDO segment', data, 8)
+    command = raw[0]
+    if command >> 5 != 0:
+        raise ProtocolError(f'SDO command 0x{command:02X} is not a segment')
+    unused = (command >> 1) & 0x07
+    return SdoSegment((command & _SDO_TOGGLE) >> 4, raw[1:8 - unused], bool(command & 0x01))
 
 
 # --------------------------------------------------------------------------------------

@@ -857,6 +857,8 @@ def simulated_drive_object_dictionary(node_id: int | None = None) -> cod.ObjectD
     plain(_var('Current limit (vendor)', 0x2000, 0, U16, 'rw', 3000, low=0, high=20000))
     plain(_var('Position loop gain (vendor)', 0x2001, 0, U32, 'rw', 100))
     plain(_var('Home switch angle (vendor, µrad)', 0x2002, 0, I32, 'rw', 0))
+    plain(_var('Device label (vendor)', 0x2003, 0, dt.VISIBLE_STRING, 'rw',
+               'canfield drive'))
     plain(_var('Error code', 0x603F, 0, U16, 'ro', 0, mappable=True))
     plain(_var('Controlword', 0x6040, 0, U16, 'rww', 0, mappable=True))
     plain(_var('Statusword', 0x6041, 0, U16, 'ro', 0, mappable=True))

@@ -1,16 +1,21 @@
 """Drive simulator: three simulated CiA 402 drives on one CAN bus, and its ROS node.
 
 :class:`DriveSimulator` (no ROS) puts :class:`~canfield_ros.drive_model.SimulatedDrive`
-objects on a python-can bus: a :class:`~canfield_ros.can_bus.FrameDispatcher` thread
-answers SYNC with TPDOs, takes NMT, RPDO1, SDO and the master heartbeat; a tick thread
-produces heartbeats and runs the motors and monitors between frames. Use it in the same
-process as the nodes (``virtual`` bus) or from tests; fault injection goes through
+objects, each with the object dictionary of its device file (``''``: the built-in
+simulated drive), on a python-can bus: a :class:`~canfield_ros.can_bus.FrameDispatcher`
+thread answers SYNC with the TPDOs due and takes NMT; every other frame goes to the drives
+that listen to its COB-ID at that moment (SDO requests, RPDOs and consumed heartbeats, as
+configured over SDO); a tick thread produces heartbeats and event-timer TPDOs and runs the
+motors and monitors between frames. The drives start from their factory defaults and are
+silent until a master (the bridge) configures them over SDO. Use it in the same process as
+the nodes (``virtual`` bus) or from tests; fault injection goes through
 :meth:`DriveSimulator.drive`, which is thread-safe.
 
 :class:`DriveSimulatorNode` wraps it as the ROS node ``/canfield/drive_sim`` (executable
 ``drive_sim``) with its parameters, live fault-injection parameters ``fault.*``, the
 std_srvs/Trigger services ``power_cycle_motor1..3`` and the ground truth
 ``drive_sim/ground_truth`` (sensor_msgs/JointState of the true motor angles).
+``drive_sim --write-eds FILE`` writes the built-in drive's EDS and exits.
 
 Examples
 --------
@@ -20,11 +25,16 @@ From the ROS command line, with the simulator running::
     ros2 param set /canfield/drive_sim fault.blockage "[0, 1, 0]"      # motor 2 blocked
     ros2 param set /canfield/drive_sim fault.heartbeat_loss "[false, false, true]"
     ros2 service call /canfield/drive_sim/power_cycle_motor1 std_srvs/srv/Trigger
+    ros2 param set /canfield/drive_sim fault.sdo_abort_object "['0x6060', '', '']"
+    ros2 param set /canfield/drive_sim fault.identity_product_code "[-1, 1234, -1]"
+    ros2 run canfield_ros drive_sim --write-eds my_drive.eds
 """
 from __future__ import annotations
 
+import argparse
 import logging
 import math
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -32,6 +42,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import can
+from canopen import objectdictionary as cod
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.node import Node
@@ -40,22 +51,34 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from canfield_ros import canopen_protocol as cp
+from canfield_ros import drive_description as dd
 from canfield_ros.runner import run_node
 from canfield_ros.qos import FEEDBACK_QOS
 from canfield_ros.can_bus import FrameDispatcher, open_bus
 from canfield_ros.canopen_protocol import Cia402State, MotorUnits, NmtState
-from canfield_ros.drive_model import (DEFAULT_MASTER_NODE_ID, Frame, MotorModelParameters,
-                                      SimulatedDrive)
+from canfield_ros.drive_model import Frame, MotorModelParameters, SimulatedDrive
 
 __all__ = ['DriveSimulatorConfig', 'DriveSimulator', 'DriveHandle', 'DriveSimulatorNode',
-           'main']
+           'DriveSimulatorStartError', 'DEFAULT_HOME_SWITCH_ANGLE', 'main']
 
 _logger = logging.getLogger(__name__)
+
+#: Default θ of the home switch of each drive, rad (just above the default initial angle).
+DEFAULT_HOME_SWITCH_ANGLE = 2.05
+
+
+class DriveSimulatorStartError(RuntimeError):
+    """The simulator cannot start: its CAN bus cannot be opened, or its configuration or
+    a device file is wrong. The message says which and why."""
 
 
 @dataclass(frozen=True)
 class DriveSimulatorConfig:
     """Static configuration of the simulated drives.
+
+    What the bridge configures over SDO at boot (heartbeats, PDOs, mode of operation,
+    following error window and time-out, ...) is not here: the drives start from the
+    factory defaults of their object dictionaries.
 
     Attributes
     ----------
@@ -67,16 +90,16 @@ class DriveSimulatorConfig:
         Motor model, the same for every motor.
     initial_angles : tuple of float
         True θ of each motor at start, rad.
-    master_node_id : int
-        Node id of the master heartbeat the drives consume.
-    heartbeat_period_ms : int
-        Drives' producer heartbeat time (0x1017), ms.
-    master_heartbeat_timeout_ms : int
-        Drives' consumer heartbeat time (0x1016), ms; 0 disables the monitor.
-    following_error_window : float
-        0x6065 in θ radians (converted to counts per motor).
-    following_error_timeout_ms : int
-        0x6066, ms.
+    device_files : tuple of str
+        EDS or DCF of each drive, read with
+        :func:`~canfield_ros.drive_description.load_object_dictionary` as the bridge reads
+        it; ``''`` is the built-in simulated drive.
+    incremental_encoder : tuple of bool
+        Per drive: True for an incremental encoder (position 0 at power-up until homed),
+        False for an absolute one.
+    home_switch_angles : tuple of float
+        Per drive: θ above which the home switch of homing method 19 is active, rad (the
+        factory default of 0x2002); NaN keeps the dictionary's default.
     seed : int
         Seed of the encoder noise (motor i uses ``seed + i``).
     """
@@ -86,11 +109,9 @@ class DriveSimulatorConfig:
         default_factory=lambda: (MotorUnits(1048576, 100.0, 1, 0.0),) * 3)
     model: MotorModelParameters = field(default_factory=MotorModelParameters)
     initial_angles: tuple[float, ...] = (2.0, 2.0, 2.0)
-    master_node_id: int = DEFAULT_MASTER_NODE_ID
-    heartbeat_period_ms: int = 100
-    master_heartbeat_timeout_ms: int = 1000
-    following_error_window: float = 0.1
-    following_error_timeout_ms: int = 100
+    device_files: tuple[str, ...] | None = None
+    incremental_encoder: tuple[bool, ...] | None = None
+    home_switch_angles: tuple[float, ...] | None = None
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -101,32 +122,53 @@ class DriveSimulatorConfig:
             cp.validate_node_id(node)
         if len(set(self.node_ids)) != count:
             raise ValueError(f'node_ids {list(self.node_ids)} contain duplicates')
-        if self.master_node_id in self.node_ids:
-            raise ValueError(f'master_node_id {self.master_node_id} is also a drive node id')
         if len(self.units) != count:
             raise ValueError(f'{len(self.units)} MotorUnits for {count} node ids')
         if len(self.initial_angles) != count or \
                 not all(math.isfinite(a) for a in self.initial_angles):
             raise ValueError(f'initial_angles {list(self.initial_angles)} must be {count} '
                              'finite angles')
-        if not (math.isfinite(self.following_error_window) and self.following_error_window > 0):
-            raise ValueError(f'following_error_window = {self.following_error_window!r} '
-                             'must be > 0 (rad)')
+        # Per-drive tuples default to one entry per node id.
+        defaults = {'device_files': ('',) * count, 'incremental_encoder': (False,) * count,
+                    'home_switch_angles': (DEFAULT_HOME_SWITCH_ANGLE,) * count}
+        for name, default in defaults.items():
+            value = getattr(self, name)
+            value = default if value is None else tuple(value)
+            object.__setattr__(self, name, value)
+            if len(value) != count:
+                raise ValueError(f'{name} {list(value)} must have {count} entries, one per '
+                                 f'node id in {list(self.node_ids)}')
+        if not all(isinstance(f, str) for f in self.device_files):
+            raise ValueError(f'device_files {list(self.device_files)} must be paths (strings)')
+        if not all(isinstance(b, bool) for b in self.incremental_encoder):
+            raise ValueError(f'incremental_encoder {list(self.incremental_encoder)} must be '
+                             'booleans')
+        if not all(isinstance(a, (int, float)) and not math.isinf(a)
+                   and (math.isnan(a) or abs(a) < 2000.0) for a in self.home_switch_angles):
+            raise ValueError(f'home_switch_angles {list(self.home_switch_angles)} must be '
+                             'finite angles within ±2000 rad, or NaN')
+
+    def object_dictionaries(self) -> list[cod.ObjectDictionary]:
+        """Each drive's object dictionary, read from :attr:`device_files`.
+
+        Raises
+        ------
+        DeviceFileError
+            A file does not exist or does not parse (the message names it).
+        """
+        return [dd.load_object_dictionary(path, node)
+                for path, node in zip(self.device_files, self.node_ids)]
 
     def make_drives(self, now: float) -> list[SimulatedDrive]:
-        """One freshly booted :class:`SimulatedDrive` per node id."""
+        """One freshly booted :class:`SimulatedDrive` per node id (factory defaults)."""
         drives = []
-        for i, (node, units, angle) in enumerate(zip(self.node_ids, self.units,
-                                                     self.initial_angles)):
-            window = max(1, round(self.following_error_window / units.radians_per_count))
+        for i, (node, units, angle, od, incremental, switch) in enumerate(zip(
+                self.node_ids, self.units, self.initial_angles, self.object_dictionaries(),
+                self.incremental_encoder, self.home_switch_angles)):
             drives.append(SimulatedDrive(
-                node, units, self.model, initial_angle=angle, now=now,
-                master_node_id=self.master_node_id,
-                heartbeat_period_ms=self.heartbeat_period_ms,
-                master_heartbeat_timeout_ms=self.master_heartbeat_timeout_ms,
-                following_error_window=min(window, cp.UINT32_MAX - 1),
-                following_error_timeout_ms=self.following_error_timeout_ms,
-                seed=self.seed + i))
+                node, units, self.model, od=od, initial_angle=angle, now=now,
+                seed=self.seed + i, incremental_encoder=incremental,
+                home_switch_angle=None if math.isnan(switch) else float(switch)))
         return drives
 
 
@@ -185,6 +227,34 @@ class DriveHandle:
         """Gaussian noise of ``std_counts`` counts on the reported position."""
         self._call(lambda d, now: d.set_encoder_noise(std_counts, seed))
 
+    def inject_sdo_abort(self, index: int, subindex: int | None = None,
+                         code: int = cp.SDO_ABORT_STORE) -> None:
+        """Answer every SDO access to ``index`` (``subindex`` None: every sub-index) with
+        abort ``code`` (default 0x08000020); see :meth:`SimulatedDrive.inject_sdo_abort`."""
+        self._call(lambda d, now: d.inject_sdo_abort(index, subindex, code))
+
+    def inject_sdo_silence(self, index: int | None = None,
+                           subindex: int | None = None) -> None:
+        """Never answer SDO requests for ``index`` (None: never answer any SDO request)."""
+        self._call(lambda d, now: d.inject_sdo_silence(index, subindex))
+
+    def clear_sdo_faults(self) -> None:
+        """Remove the SDO aborts and silences injected."""
+        self._call(lambda d, now: d.clear_sdo_faults())
+
+    def override_identity(self, vendor_id: int | None = None, product_code: int | None = None,
+                          revision: int | None = None) -> None:
+        """Report another identity in 0x1018 (None keeps the dictionary's value)."""
+        self._call(lambda d, now: d.override_identity(vendor_id, product_code, revision))
+
+    def clear_identity_override(self) -> None:
+        """Report the dictionary's identity again."""
+        self._call(lambda d, now: d.clear_identity_override())
+
+    def write_object(self, index: int, subindex: int, value: Any) -> None:
+        """Write an object as an SDO download would (SdoWriteError with the abort code)."""
+        self._call(lambda d, now: d.write_object(index, subindex, value))
+
     # -- observation -------------------------------------------------------------------
     @property
     def true_angle(self) -> float:
@@ -221,9 +291,24 @@ class DriveHandle:
         """True while a blockage holds the motor."""
         return self._call(lambda d, now: d.blocked)
 
-    def object_value(self, index: int, subindex: int = 0) -> int:
+    def object_value(self, index: int, subindex: int = 0) -> Any:
         """Value of an object of the drive's object dictionary."""
         return self._call(lambda d, now: d.object_value(index, subindex))
+
+    @property
+    def mode_of_operation(self) -> int:
+        """Mode of operation in effect (0x6061)."""
+        return self._call(lambda d, now: d.mode_of_operation)
+
+    @property
+    def homing_attained(self) -> bool:
+        """The last homing completed."""
+        return self._call(lambda d, now: d.homing_attained)
+
+    @property
+    def home_switch_active(self) -> bool:
+        """The home switch of homing method 19."""
+        return self._call(lambda d, now: d.home_switch_active)
 
 
 class DriveSimulator:
@@ -291,12 +376,9 @@ class DriveSimulator:
         dispatcher = FrameDispatcher(self._bus, on_error=self._on_bus_error)
         dispatcher.add_handler(cp.SYNC_COB_ID, self._on_sync_frame)
         dispatcher.add_handler(cp.NMT_COB_ID, self._on_broadcast_frame)
-        dispatcher.add_handler(cp.heartbeat_cob_id(self.config.master_node_id),
-                               self._on_broadcast_frame)
-        for index, node in enumerate(self.config.node_ids):
-            handler = self._make_node_handler(index)
-            dispatcher.add_handler(cp.rpdo1_cob_id(node), handler)
-            dispatcher.add_handler(cp.sdo_rx_cob_id(node), handler)
+        # Everything else goes to the drives that listen to its COB-ID now: RPDO COB-IDs
+        # and consumed heartbeats change over SDO.
+        dispatcher.add_fallback(self._on_node_frame)
         with self._lock:
             now = self._clock()
             frames = [drive.bootup_frame() for drive in self._drives]
@@ -345,9 +427,6 @@ class DriveSimulator:
             raise ValueError(f'motor {motor!r} is not in 1..{count}')
         return DriveHandle(self, motor - 1)
 
-    def frame_counts(self) -> dict[str, int]:
-        """Received-frame counts of the dispatcher (see FrameDispatcher.counts)."""
-        return self._dispatcher.counts() if self._dispatcher is not None else {}
 
     def _with_drive(self, index: int, action: Callable[[SimulatedDrive, float], Any]) -> Any:
         with self._lock:
@@ -382,12 +461,15 @@ class DriveSimulator:
                 frames.extend(drive.on_frame(msg.arbitration_id, msg.data, now))
             self._send(frames)
 
-    def _make_node_handler(self, index: int) -> Callable[[can.Message], None]:
-        def handle(msg: can.Message) -> None:
-            with self._lock:
-                drive = self._drives[index]
-                self._send(drive.on_frame(msg.arbitration_id, msg.data, self._clock()))
-        return handle
+    def _on_node_frame(self, msg: can.Message) -> None:
+        cob_id = msg.arbitration_id
+        with self._lock:
+            now = self._clock()
+            frames: list[Frame] = []
+            for drive in self._drives:
+                if drive.powered and drive.listens_to(cob_id):
+                    frames.extend(drive.on_frame(cob_id, msg.data, now))
+            self._send(frames)
 
     def _tick_loop(self) -> None:
         period = self._tick_period
@@ -456,37 +538,52 @@ class DriveSimulatorNode(Node):
     ----------------------------------------------------------------------
     Read-only: ``can_interface``, ``can_channel``, ``can_bitrate``, ``node_ids``,
     ``joint_names``, ``counts_per_rev``, ``gear_ratio``, ``direction``, ``zero_offset``,
-    ``rated_torque``, ``master_node_id``, ``heartbeat_period_ms``,
-    ``master_heartbeat_timeout_ms``, ``following_error_window`` (rad),
-    ``following_error_timeout_ms``, ``initial_angles`` (rad), ``model.max_velocity``
-    (rad/s), ``model.max_acceleration`` (rad/s²), ``model.lag_time_constant`` (s),
-    ``model.torque_per_rad``, ``model.max_torque_permille``, ``encoder_noise_seed``,
-    ``publish_ground_truth``, ``ground_truth_rate`` (Hz).
+    ``rated_torque``, ``device_files`` (EDS/DCF per motor, '' = built-in),
+    ``incremental_encoder`` (per motor), ``home_switch_angles`` (rad, per motor),
+    ``initial_angles`` (rad), ``model.max_velocity`` (rad/s), ``model.max_acceleration``
+    (rad/s²), ``model.lag_time_constant`` (s), ``model.torque_per_rad``,
+    ``model.max_torque_permille``, ``encoder_noise_seed``, ``publish_ground_truth``,
+    ``ground_truth_rate`` (Hz). Heartbeats, PDOs, modes and the following-error window are
+    not parameters: the bridge writes them into the drives over SDO at boot.
 
     Live, one entry per motor: ``fault.blockage`` (0 none, 1 reported, 2 silent),
     ``fault.blockage_angle`` (rad, NaN = where the motor is), ``fault.heartbeat_loss``,
     ``fault.power_off`` (true: power lost; back to false: reboot), ``fault.encoder_noise``
-    (counts), ``fault.emcy_code`` (each set sends the codes ≥ 0 once); and
-    ``fault.power_off_time`` (s) for the ``power_cycle_motorN`` services.
+    (counts), ``fault.emcy_code`` (each set sends the codes ≥ 0 once),
+    ``fault.sdo_abort_object`` ('0xIIII' or '0xIIII:SS', '' none) with
+    ``fault.sdo_abort_code``, ``fault.sdo_silent_object`` ('0xIIII[:SS]', '*' every
+    request, '' none), ``fault.identity_vendor_id`` and ``fault.identity_product_code``
+    (-1: the device file's); and ``fault.power_off_time`` (s) for the
+    ``power_cycle_motorN`` services.
     """
 
     def __init__(self, *, node_name: str = 'drive_sim', namespace: str = '/canfield',
                  bus: can.BusABC | None = None, **kwargs: Any) -> None:
         super().__init__(node_name, namespace=namespace, **kwargs)
-        self._declare_static_parameters()
-        config = self._config_from_parameters()
-        count = len(config.node_ids)
-        self._count = count
-        self._declare_fault_parameters(count)
-        self.simulator = DriveSimulator(
-            config, bus=bus, interface=self._param('can_interface'),
-            channel=self._param('can_channel'), bitrate=self._param('can_bitrate'),
-            logger=self.get_logger())
-        self._applied_blockage: list[tuple[int, float]] = [(_FAULT_NONE, math.nan)] * count
-        self._applied_power_off = [False] * count
-        self.add_on_set_parameters_callback(self._validate_parameters)
-        self.add_post_set_parameters_callback(self._apply_parameters)
-        self.simulator.start()
+        self.simulator: DriveSimulator | None = None
+        try:
+            self._declare_static_parameters()
+            config = self._config_from_parameters()
+            count = len(config.node_ids)
+            self._count = count
+            self._declare_fault_parameters(count)
+            self.simulator = DriveSimulator(
+                config, bus=bus, interface=self._param('can_interface'),
+                channel=self._param('can_channel'), bitrate=self._param('can_bitrate'),
+                logger=self.get_logger())
+            self._applied_blockage: list[tuple[int, float]] = [(_FAULT_NONE, math.nan)] * count
+            self._applied_power_off = [False] * count
+            self.add_on_set_parameters_callback(self._validate_parameters)
+            self.add_post_set_parameters_callback(self._apply_parameters)
+            self.simulator.start()
+        except (ValueError, can.CanError, OSError) as error:
+            reason = _start_failure(error, self._declared_or('can_interface'),
+                                    self._declared_or('can_channel'))
+            self.get_logger().fatal(reason)
+            if self.simulator is not None:
+                self.simulator.stop()
+            super().destroy_node()
+            raise DriveSimulatorStartError(reason) from error
         self._apply_fault_parameters([self.get_parameter(name) for name in self._fault_names])
         self._power_cycle_services = [
             self.create_service(Trigger, f'~/power_cycle_motor{i + 1}',
@@ -505,6 +602,9 @@ class DriveSimulatorNode(Node):
     # -- parameters --------------------------------------------------------------------
     def _param(self, name: str) -> Any:
         return self.get_parameter(name).value
+
+    def _declared_or(self, name: str, default: Any = '?') -> Any:
+        return self._param(name) if self.has_parameter(name) else default
 
     def _declare_static_parameters(self) -> None:
         declare = self.declare_parameter
@@ -529,17 +629,15 @@ class DriveSimulatorNode(Node):
             'Base angle theta at count 0 [rad], per motor'))
         declare('rated_torque', [2.0, 2.0, 2.0], _descriptor(
             'Rated torque (1000 per mille of 0x6077) [N m], per motor'))
-        declare('master_node_id', DEFAULT_MASTER_NODE_ID, _descriptor(
-            'Node id of the master heartbeat the drives consume', integer_range=(1, 127)))
-        declare('heartbeat_period_ms', 100, _descriptor(
-            'Producer heartbeat time of the drives, 0x1017 [ms]', integer_range=(0, 65535)))
-        declare('master_heartbeat_timeout_ms', 1000, _descriptor(
-            'Consumer heartbeat time of the drives, 0x1016 [ms]; 0 = not monitored',
-            integer_range=(0, 65535)))
-        declare('following_error_window', 0.1, _descriptor(
-            'Following error window of the drives, 0x6065 [rad]', float_range=(1e-6, 100.0)))
-        declare('following_error_timeout_ms', 100, _descriptor(
-            'Following error time-out of the drives, 0x6066 [ms]', integer_range=(0, 65535)))
+        declare('device_files', ['', '', ''], _descriptor(
+            'EDS or DCF of each drive, motor 1 first (read like the bridge reads it); an empty '
+            'string is the built-in simulated drive (drive_sim --write-eds FILE writes it)'))
+        declare('incremental_encoder', [False, False, False], _descriptor(
+            'Per motor: true for an incremental encoder (position 0 at power-up until '
+            'homed), false for an absolute one'))
+        declare('home_switch_angles', [DEFAULT_HOME_SWITCH_ANGLE] * 3, _descriptor(
+            'Per motor: theta above which the home switch of homing method 19 is active '
+            '[rad] (factory default of 0x2002, in urad); NaN: the device file\'s default'))
         declare('initial_angles', [2.0, 2.0, 2.0], _descriptor(
             'True base angle theta of each motor at start [rad]'))
         declare('model.max_velocity', 3.0, _descriptor(
@@ -565,7 +663,8 @@ class DriveSimulatorNode(Node):
         node_ids = tuple(p('node_ids'))
         count = len(node_ids)
         per_motor = ('joint_names', 'counts_per_rev', 'gear_ratio', 'direction', 'zero_offset',
-                     'rated_torque', 'initial_angles')
+                     'rated_torque', 'initial_angles', 'device_files', 'incremental_encoder',
+                     'home_switch_angles')
         for name in per_motor:
             if len(p(name)) != count:
                 raise ValueError(f'parameter {name} = {list(p(name))} must have {count} entries '
@@ -583,10 +682,9 @@ class DriveSimulatorNode(Node):
         return DriveSimulatorConfig(
             node_ids=node_ids, units=units, model=model,
             initial_angles=tuple(float(a) for a in p('initial_angles')),
-            master_node_id=p('master_node_id'), heartbeat_period_ms=p('heartbeat_period_ms'),
-            master_heartbeat_timeout_ms=p('master_heartbeat_timeout_ms'),
-            following_error_window=p('following_error_window'),
-            following_error_timeout_ms=p('following_error_timeout_ms'),
+            device_files=tuple(str(f) for f in p('device_files')),
+            incremental_encoder=tuple(bool(b) for b in p('incremental_encoder')),
+            home_switch_angles=tuple(float(a) for a in p('home_switch_angles')),
             seed=p('encoder_noise_seed'))
 
     def _declare_fault_parameters(self, count: int) -> None:
@@ -609,9 +707,26 @@ class DriveSimulatorNode(Node):
         declare('fault.power_off_time', 0.5, _descriptor(
             'Off time of the power_cycle_motorN services [s]', float_range=(0.0, 60.0),
             **live))
+        declare('fault.sdo_abort_object', [''] * count, _descriptor(
+            "Per motor: every SDO access to this object ('0x6060', '0x1018:2'; without a "
+            "sub-index: all of them) is aborted with fault.sdo_abort_code; '' none", **live))
+        declare('fault.sdo_abort_code', [cp.SDO_ABORT_STORE] * count, _descriptor(
+            'Per motor: the abort code of fault.sdo_abort_object (default 0x08000020, data '
+            'cannot be transferred or stored)', **live))
+        declare('fault.sdo_silent_object', [''] * count, _descriptor(
+            "Per motor: SDO requests for this object ('0x6060', '0x1018:2') are never "
+            "answered; '*' none is answered at all; '' none", **live))
+        declare('fault.identity_vendor_id', [-1] * count, _descriptor(
+            'Per motor: vendor id reported in 0x1018 sub 1 instead of the device file\'s '
+            '(0..0xFFFFFFFF; -1: the file\'s)', **live))
+        declare('fault.identity_product_code', [-1] * count, _descriptor(
+            'Per motor: product code reported in 0x1018 sub 2 instead of the device file\'s '
+            '(0..0xFFFFFFFF; -1: the file\'s)', **live))
         self._fault_names = ('fault.blockage', 'fault.blockage_angle', 'fault.heartbeat_loss',
                              'fault.power_off', 'fault.encoder_noise', 'fault.emcy_code',
-                             'fault.power_off_time')
+                             'fault.power_off_time', 'fault.sdo_abort_object',
+                             'fault.sdo_abort_code', 'fault.sdo_silent_object',
+                             'fault.identity_vendor_id', 'fault.identity_product_code')
 
     def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         for parameter in parameters:
@@ -636,6 +751,25 @@ class DriveSimulatorNode(Node):
             if name == 'fault.emcy_code' and any(not -1 <= v <= 0xFFFF for v in values):
                 return SetParametersResult(successful=False, reason=(
                     f'{name} = {values}: each entry must be -1 or an error code 0..65535'))
+            if name in ('fault.sdo_abort_object', 'fault.sdo_silent_object'):
+                for v in values:
+                    if v == '' or (v == '*' and name == 'fault.sdo_silent_object'):
+                        continue
+                    try:
+                        dd.parse_address(v)
+                    except ValueError as error:
+                        return SetParametersResult(successful=False, reason=(
+                            f'{name}: {error}' + (" ('*' for all, '' for none)"
+                                                  if 'silent' in name else " ('' for none)")))
+            if name == 'fault.sdo_abort_code' and \
+                    any(not 1 <= v <= cp.UINT32_MAX for v in values):
+                return SetParametersResult(successful=False, reason=(
+                    f'{name} = {values}: each entry must be an abort code 1..0xFFFFFFFF'))
+            if name in ('fault.identity_vendor_id', 'fault.identity_product_code') and \
+                    any(not -1 <= v <= cp.UINT32_MAX for v in values):
+                return SetParametersResult(successful=False, reason=(
+                    f'{name} = {values}: each entry must be -1 (the device file\'s) or '
+                    '0..0xFFFFFFFF'))
         return SetParametersResult(successful=True)
 
     def _apply_parameters(self, parameters: list[Parameter]) -> None:
@@ -682,6 +816,40 @@ class DriveSimulatorNode(Node):
         if 'fault.encoder_noise' in names:
             for i, std in enumerate(self._param('fault.encoder_noise')):
                 self.simulator.drive(i + 1).set_encoder_noise(float(std))
+        if names & {'fault.sdo_abort_object', 'fault.sdo_abort_code',
+                     'fault.sdo_silent_object'}:
+            objects = list(self._param('fault.sdo_abort_object'))
+            codes = list(self._param('fault.sdo_abort_code'))
+            silent = list(self._param('fault.sdo_silent_object'))
+            for i in range(self._count):
+                drive = self.simulator.drive(i + 1)
+                drive.clear_sdo_faults()
+                if objects[i]:
+                    address = dd.parse_address(objects[i])
+                    sub = address.subindex if ':' in objects[i] else None
+                    drive.inject_sdo_abort(address.index, sub, int(codes[i]))
+                    logger.info(f'motor {i + 1}: SDO access to {objects[i]} aborted with '
+                                f'0x{codes[i]:08X} ({dd.describe_sdo_abort(codes[i])})')
+                if silent[i] == '*':
+                    drive.inject_sdo_silence()
+                    logger.info(f'motor {i + 1}: SDO never answered')
+                elif silent[i]:
+                    address = dd.parse_address(silent[i])
+                    sub = address.subindex if ':' in silent[i] else None
+                    drive.inject_sdo_silence(address.index, sub)
+                    logger.info(f'motor {i + 1}: SDO for {silent[i]} never answered')
+        if names & {'fault.identity_vendor_id', 'fault.identity_product_code'}:
+            vendors = list(self._param('fault.identity_vendor_id'))
+            products = list(self._param('fault.identity_product_code'))
+            for i in range(self._count):
+                drive = self.simulator.drive(i + 1)
+                drive.clear_identity_override()
+                if vendors[i] >= 0 or products[i] >= 0:
+                    drive.override_identity(
+                        vendor_id=vendors[i] if vendors[i] >= 0 else None,
+                        product_code=products[i] if products[i] >= 0 else None)
+                    logger.info(f'motor {i + 1}: identity override vendor id {vendors[i]}, '
+                                f'product code {products[i]} (-1: the file\'s)')
         if 'fault.emcy_code' in names:
             for i, code in enumerate(self._param('fault.emcy_code')):
                 if code >= 0:
@@ -717,13 +885,61 @@ class DriveSimulatorNode(Node):
 
     def destroy_node(self) -> None:
         """Stop the simulator (threads, then bus), then destroy the node."""
-        self.simulator.stop()
+        if self.simulator is not None:
+            self.simulator.stop()
         super().destroy_node()
 
 
+def _start_failure(error: Exception, interface: Any, channel: Any) -> str:
+    """One line saying why the simulator could not start."""
+    if isinstance(error, dd.DeviceFileError):
+        return f'drive_sim cannot start: {error}'
+    if isinstance(error, (can.CanError, OSError)):
+        detail = error.strerror if isinstance(error, OSError) and error.strerror else str(error)
+        return (f'drive_sim cannot open CAN interface {interface!r} channel {channel!r}: '
+                f'{type(error).__name__}: {detail or "no reason given"} (check can_interface '
+                'and can_channel; for socketcan the interface must exist and be up, e.g. '
+                'scripts/vcan_up.sh)')
+    return f'drive_sim cannot start: {error}'
+
+
+def _argument_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='drive_sim', allow_abbrev=False,
+        description='Three simulated CiA 402 drives on a CAN bus (ROS node '
+                    '/canfield/drive_sim). ROS arguments follow --ros-args.')
+    parser.add_argument('--write-eds', metavar='FILE',
+                        help="write the built-in simulated drive's description as an EDS "
+                             'to FILE and exit')
+    return parser
+
+
 def main(args: list[str] | None = None) -> None:
-    """Entry point of the ``drive_sim`` executable."""
-    run_node(DriveSimulatorNode, args)
+    """Entry point of the ``drive_sim`` executable.
+
+    ``drive_sim --write-eds FILE`` writes the built-in description
+    (:func:`~canfield_ros.drive_description.write_eds`) and exits; otherwise the node runs
+    with the ROS arguments. A simulator that cannot start (CAN interface, device file,
+    parameters) exits with status 1 and one line saying why, without a traceback.
+    """
+    argv = list(sys.argv[1:] if args is None else args)
+    own = argv[:argv.index('--ros-args')] if '--ros-args' in argv else argv
+    parser = _argument_parser()
+    options, unknown = parser.parse_known_args(own)
+    if unknown:
+        parser.error(f'unrecognized arguments: {" ".join(unknown)} (ROS arguments go after '
+                     '--ros-args)')
+    if options.write_eds is not None:
+        try:
+            dd.write_eds(options.write_eds)
+        except OSError as error:
+            sys.exit(f'drive_sim: cannot write the EDS to {options.write_eds!r}: '
+                     f'{error.strerror or error}')
+        return
+    try:
+        run_node(DriveSimulatorNode, args)
+    except DriveSimulatorStartError as error:
+        sys.exit(f'drive_sim: error: {error}')
 
 if __name__ == '__main__':
     main()

@@ -1,8 +1,12 @@
 # Drive simulator node (drive_sim): three CiA 402 drives on one CAN bus.
-# Shared drive and unit parameters are in drives.yaml. Angles in radians (θ_i).
+# Shared drive and unit parameters (and device_files) are in drives.yaml. Angles in radians
+# (θ_i). The drives start from the factory defaults of their object dictionaries, silent:
+# the bridge configures them over SDO at boot (heartbeats, PDOs, mode, limits).
 /**/drive_sim:
   ros__parameters:
     initial_angles: [2.0, 2.0, 2.0]   # true θ of each motor at start [rad]
+    incremental_encoder: [false, false, false]  # true: position 0 at power-up until homed
+    home_switch_angles: [2.05, 2.05, 2.05]      # homing method 19: switch active above [rad]
     model:
       max_velocity: 3.0           # [rad/s]
       max_acceleration: 20.0      # [rad/s²]
@@ -21,3 +25,8 @@
       encoder_noise: [0.0, 0.0, 0.0]          # std of the reported position [counts]
       emcy_code: [-1, -1, -1]         # each set sends these EMCY codes once (-1: none)
       power_off_time: 0.5             # off time of the power_cycle_motorN services [s]
+      sdo_abort_object: ["", "", ""]  # '0x6060' or '0x1018:2': every SDO access aborted
+      sdo_abort_code: [134217760, 134217760, 134217760]  # 0x08000020: cannot be stored
+      sdo_silent_object: ["", "", ""] # '0x6060[:SS]': never answered; '*': no SDO at all
+      identity_vendor_id: [-1, -1, -1]      # 0x1018:1 reported instead of the file's (-1: file)
+      identity_product_code: [-1, -1, -1]   # 0x1018:2 likewise

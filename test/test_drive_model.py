@@ -1,4 +1,11 @@
-"""SimulatedDrive: NMT, CiA 402, CSP motor model, monitors and fault injection (pure)."""
+"""SimulatedDrive: NMT, CiA 402, CSP motor model, monitors and fault injection (pure).
+
+The drive starts from its factory defaults (silent); :func:`make_drive` applies the writes
+of the bridge's boot plan directly (``SimulatedDrive.write_object``), with the layout these
+tests were written for: TPDO1 = statusword + position (6 bytes), TPDO2 = velocity +
+torque. The object dictionary, SDO server and the default layout are tested in
+test_drive_sim_od*.py.
+"""
 from __future__ import annotations
 
 import math
@@ -7,6 +14,7 @@ import struct
 import pytest
 
 from canfield_ros import canopen_protocol as cp
+from canfield_ros import drive_description as dd
 from canfield_ros.canopen_protocol import Cia402State as S
 from canfield_ros.canopen_protocol import NmtState
 from canfield_ros.drive_model import MotorModelParameters, SimulatedDrive
@@ -71,11 +79,33 @@ class Master:
         assert self.state is S.OPERATION_ENABLED
 
 
-def make_drive(**kwargs) -> SimulatedDrive:
-    arguments = dict(initial_angle=2.0, master_node_id=MASTER, following_error_window=6519,
-                     following_error_timeout_ms=100, master_heartbeat_timeout_ms=300)
-    arguments.update(kwargs)
-    return SimulatedDrive(NODE, UNITS, MotorModelParameters(), **arguments)
+#: The layout of these tests: TPDO1 = statusword + position, TPDO2 = velocity + torque.
+LEGACY_LAYOUT = dd.PdoLayout.from_strings([['0x6040', '0x607A']],
+                                          [['0x6041', '0x6064'], ['0x606C', '0x6077']])
+BOOT_SETTINGS = dict(master_node_id=MASTER, master_heartbeat_timeout_ms=300,
+                     heartbeat_period_ms=100, sync_period=PERIOD,
+                     following_error_window=6519, following_error_timeout_ms=100,
+                     position_limits_counts=(cp.INT32_MIN, cp.INT32_MAX))
+
+
+def configure(drive: SimulatedDrive, layout: dd.PdoLayout = LEGACY_LAYOUT,
+              **settings) -> dd.BootPlan:
+    """Apply the writes of the bridge's boot plan to ``drive`` directly, then check the
+    plan's read-back against the drive's objects."""
+    plan = dd.boot_plan(drive.object_dictionary, drive.node_id,
+                        dd.BootSettings(**(BOOT_SETTINGS | settings)), layout)
+    for write in plan.writes:
+        drive.write_object(write.address.index, write.address.subindex, write.value)
+    for read in plan.verify:
+        value = drive.object_value(read.address.index, read.address.subindex)
+        assert read.expected is None or value == read.expected, (read, value)
+    return plan
+
+
+def make_drive(*, initial_angle: float = 2.0, **settings) -> SimulatedDrive:
+    drive = SimulatedDrive(NODE, UNITS, MotorModelParameters(), initial_angle=initial_angle)
+    configure(drive, **settings)
+    return drive
 
 
 def test_boots_pre_operational_and_sends_no_pdos():
@@ -370,13 +400,15 @@ def test_sdo_upload_and_download():
 
 
 @pytest.mark.parametrize('request_data, abort_code', [
-    (cp.encode_sdo_upload_request(0x2000, 0), cp.SDO_ABORT_OBJECT_DOES_NOT_EXIST),
+    (cp.encode_sdo_upload_request(0x2100, 0), cp.SDO_ABORT_OBJECT_DOES_NOT_EXIST),
     (cp.encode_sdo_upload_request(0x1016, 5), cp.SDO_ABORT_SUBINDEX_DOES_NOT_EXIST),
     (cp.encode_sdo_download_request(0x6041, 0, b'\x00\x00'), cp.SDO_ABORT_READ_ONLY),
     (cp.encode_sdo_download_request(0x6066, 0, b'\x00\x00\x00\x00'),
      cp.SDO_ABORT_LENGTH_MISMATCH),
-    (cp.encode_sdo_download_request(0x6060, 0, b'\x01'), cp.SDO_ABORT_VALUE_RANGE),
-    (b'\x21\x65\x60\x00\x00\x00\x00\x00', cp.SDO_ABORT_COMMAND_SPECIFIER),  # segmented
+    (cp.encode_sdo_download_request(0x6060, 0, b'\x03'), cp.SDO_ABORT_VALUE_RANGE),
+    # segmented download of 0 bytes to a u32
+    (b'\x21\x65\x60\x00\x00\x00\x00\x00', cp.SDO_ABORT_LENGTH_MISMATCH),
+    (b'\xc0\x65\x60\x00\x00\x00\x00\x00', cp.SDO_ABORT_COMMAND_SPECIFIER),  # block
 ])
 def test_sdo_aborts(request_data, abort_code):
     drive = make_drive()
@@ -397,11 +429,12 @@ def test_malformed_frames_are_counted_not_applied():
     assert drive.rx_errors == 4 and drive.state is S.SWITCH_ON_DISABLED
 
 
-@pytest.mark.parametrize('kwargs', [dict(master_node_id=NODE), dict(initial_angle=math.nan),
-                                    dict(following_error_window=-1)])
+@pytest.mark.parametrize('kwargs', [dict(initial_angle=math.nan), dict(od='not a dictionary'),
+                                    dict(home_switch_angle=math.inf),
+                                    dict(incremental_encoder=1)])
 def test_constructor_validation(kwargs):
     with pytest.raises(ValueError):
-        make_drive(**kwargs)
+        SimulatedDrive(NODE, UNITS, **kwargs)
 
 
 def test_model_parameter_validation():

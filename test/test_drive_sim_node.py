@@ -4,11 +4,16 @@
 - The ROS node through rclpy (``ros`` marker: private network namespace only).
 - Across processes over ``udp_multicast``, with the simulator as its own executable
   (``netns`` marker: private network namespace only).
+
+The drives start from their factory defaults (silent); the test master configures them
+over SDO with the writes of the bridge's boot plan (:meth:`TestMaster.configure`), with the
+layout TPDO1 = statusword + position, TPDO2 = velocity + torque unless a test says otherwise.
 """
 from __future__ import annotations
 
 import math
 import os
+import struct
 import subprocess
 import sys
 import time
@@ -19,6 +24,7 @@ import can
 import pytest
 
 from canfield_ros import canopen_protocol as cp
+from canfield_ros import drive_description as dd
 from canfield_ros.can_bus import FrameDispatcher, multicast_group_for, open_bus
 from canfield_ros.canopen_protocol import Cia402State as S
 from canfield_ros.config import load_parameters
@@ -26,6 +32,19 @@ from canfield_ros.drive_sim import DriveSimulator, DriveSimulatorConfig
 
 REPO = Path(__file__).resolve().parent.parent
 MASTER = 127
+UNITS = cp.MotorUnits(1048576, 100.0)
+LEGACY_LAYOUT = dd.PdoLayout.from_strings([['0x6040', '0x607A']],
+                                          [['0x6041', '0x6064'], ['0x606C', '0x6077']])
+
+
+def boot_settings(units: cp.MotorUnits = UNITS, **overrides) -> dd.BootSettings:
+    values = dict(master_node_id=MASTER, master_heartbeat_timeout_ms=300,
+                  heartbeat_period_ms=100, sync_period=0.01,
+                  following_error_window=round(0.1 / units.radians_per_count),
+                  following_error_timeout_ms=100,
+                  position_limits_counts=(cp.INT32_MIN, cp.INT32_MAX))
+    values.update(overrides)
+    return dd.BootSettings(**values)
 
 
 def unique_channel() -> str:
@@ -58,6 +77,25 @@ class TestMaster:
     def of(self, cob_id: int) -> list[bytes]:
         return [bytes(m.data) for m in list(self.frames) if m.arbitration_id == cob_id]
 
+    def sdo(self, node: int, request: bytes, timeout: float = 2.0) -> cp.SdoFrame:
+        """One expedited SDO request to ``node``; its decoded response."""
+        before = len(self.of(cp.sdo_tx_cob_id(node)))
+        self.send(cp.sdo_rx_cob_id(node), request)
+        assert self.wait_for(lambda: len(self.of(cp.sdo_tx_cob_id(node))) > before, timeout), \
+            f'no SDO response from node {node}'
+        return cp.decode_sdo_response(self.of(cp.sdo_tx_cob_id(node))[before])
+
+    def configure(self, nodes=(1, 2, 3), layout: dd.PdoLayout = LEGACY_LAYOUT,
+                  settings: dd.BootSettings | None = None) -> None:
+        """Write the bridge's boot plan into each drive over SDO (expedited)."""
+        settings = settings or boot_settings()
+        for node in nodes:
+            od = dd.load_object_dictionary('', node)
+            for write in dd.boot_plan(od, node, settings, layout).writes:
+                reply = self.sdo(node, cp.encode_sdo_download_request(
+                    write.address.index, write.address.subindex, write.data()))
+                assert reply.kind is cp.SdoKind.DOWNLOAD_RESPONSE, (node, write, reply)
+
     def sync_cycle(self, node_targets: dict[int, tuple[int, int | None]]) -> dict[int, tuple]:
         """SYNC, wait for TPDO1 of every node, then send RPDO1 (controlword, target)."""
         before = {node: len(self.of(cp.tpdo1_cob_id(node))) for node in node_targets}
@@ -74,6 +112,7 @@ class TestMaster:
         return feedback
 
     def enable(self, nodes=(1, 2, 3)) -> dict[int, tuple]:
+        self.configure(nodes)
         self.send(cp.NMT_COB_ID, cp.encode_nmt(cp.NmtCommand.START))
         controlwords = dict.fromkeys(nodes, 0)
         feedback = {}
@@ -107,10 +146,14 @@ def virtual_pair():
 def test_bootup_heartbeats_and_tpdos_on_virtual_bus(virtual_pair):
     master, simulator = virtual_pair
     assert master.wait_for(lambda: all(b'\x00' in master.of(0x700 + n) for n in (1, 2, 3)))
+    time.sleep(0.3)
+    assert master.of(0x701) == [b'\x00']  # factory default: no heartbeat producer
+    master.configure()
     assert master.wait_for(lambda: b'\x7f' in master.of(0x701), timeout=0.5)  # pre-op, 100 ms
     master.send(cp.SYNC_COB_ID, b'')
     time.sleep(0.05)
     assert not master.of(0x181)  # no PDOs before NMT start
+    master.configure()
     master.send(cp.NMT_COB_ID, cp.encode_nmt(cp.NmtCommand.START))
     feedback = master.sync_cycle({1: (0, None), 2: (0, None), 3: (0, None)})
     expected = cp.MotorUnits(1048576, 100.0).counts_from_angle(2.0)
@@ -174,19 +217,59 @@ def test_master_heartbeat_loss_faults_drives_in_time(virtual_pair):
 
 def test_sdo_on_virtual_bus(virtual_pair):
     master, simulator = virtual_pair
-    master.send(cp.sdo_rx_cob_id(2), cp.encode_sdo_upload_request(0x6065, 0))
-    assert master.wait_for(lambda: master.of(0x582))
-    reply = cp.decode_sdo_response(master.of(0x582)[0])
-    window = round(0.1 / simulator.config.units[1].radians_per_count)
+    reply = master.sdo(2, cp.encode_sdo_upload_request(0x6065, 0))
     assert reply.kind is cp.SdoKind.UPLOAD_RESPONSE
+    assert int.from_bytes(reply.data, 'little') == 20000  # the factory default
+    master.configure()
+    reply = master.sdo(2, cp.encode_sdo_upload_request(0x6065, 0))
+    window = round(0.1 / simulator.config.units[1].radians_per_count)
     assert int.from_bytes(reply.data, 'little') == window
+    assert simulator.drive(2).object_value(0x6065) == window
+
+
+def test_remapped_drive_streams_its_new_layout_on_virtual_bus(virtual_pair):
+    """The routing follows COB-IDs and mappings changed over SDO: the default layout (one
+    8-byte TPDO1), then RPDO1 moved to another COB-ID."""
+    master, simulator = virtual_pair
+    master.configure(layout=dd.DEFAULT_PDO_LAYOUT)
+    master.send(cp.NMT_COB_ID, cp.encode_nmt(cp.NmtCommand.START))
+    master.send(cp.SYNC_COB_ID, b'')
+    assert master.wait_for(lambda: all(master.of(0x180 + n) for n in (1, 2, 3)))
+    time.sleep(0.05)
+    assert not any(master.of(0x280 + n) for n in (1, 2, 3))  # TPDO2 off
+    assert {len(d) for n in (1, 2, 3) for d in master.of(0x180 + n)} == {8}
+    # RPDO1 of drive 2 on COB-ID 0x333 (in PRE-OPERATIONAL: SDO still served).
+    master.send(cp.NMT_COB_ID, cp.encode_nmt(cp.NmtCommand.PRE_OPERATIONAL, 2))
+    for value in (0x8000_0202, 0x8000_0333, 0x0000_0333):
+        assert master.sdo(2, cp.encode_sdo_download_request(
+            0x1400, 1, value.to_bytes(4, 'little'))).kind is cp.SdoKind.DOWNLOAD_RESPONSE
+    master.send(cp.NMT_COB_ID, cp.encode_nmt(cp.NmtCommand.START, 2))
+    controlword = 0
+    for _ in range(8):
+        master.send(cp.heartbeat_cob_id(MASTER), b'\x05')
+        before = len(master.of(0x182))
+        master.send(cp.SYNC_COB_ID, b'')
+        assert master.wait_for(lambda: len(master.of(0x182)) > before)
+        statusword, position, _torque = struct.unpack('<Hih', master.of(0x182)[-1])
+        controlword = cp.controlword_toward(cp.state_from_statusword(statusword),
+                                            previous_controlword=controlword)
+        master.send(0x333, cp.encode_rpdo1(controlword, position))
+        time.sleep(0.005)
+    assert simulator.drive(2).state is S.OPERATION_ENABLED
+    assert simulator.drive(1).state is S.SWITCH_ON_DISABLED
 
 
 def test_simulator_config_validation():
     with pytest.raises(ValueError, match='duplicates'):
         DriveSimulatorConfig(node_ids=(1, 1, 2))
-    with pytest.raises(ValueError, match='master_node_id'):
-        DriveSimulatorConfig(master_node_id=2)
+    with pytest.raises(ValueError, match='device_files'):
+        DriveSimulatorConfig(device_files=('', ''))
+    with pytest.raises(ValueError, match='incremental_encoder'):
+        DriveSimulatorConfig(incremental_encoder=(0, 1, 0))
+    with pytest.raises(ValueError, match='home_switch_angles'):
+        DriveSimulatorConfig(home_switch_angles=(math.inf, 0.0, 0.0))
+    with pytest.raises(dd.DeviceFileError, match='missing.eds'):
+        DriveSimulatorConfig(device_files=('', '/nonexistent/missing.eds', '')).make_drives(0.0)
     with pytest.raises(ValueError, match='initial_angles'):
         DriveSimulatorConfig(initial_angles=(2.0, 2.0))
     with pytest.raises(ValueError, match='can_interface'):
