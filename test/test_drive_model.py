@@ -442,3 +442,69 @@ def test_model_parameter_validation():
                    dict(lag_time_constant=math.nan), dict(max_torque_permille=0)):
         with pytest.raises(ValueError, match=next(iter(kwargs))):
             MotorModelParameters(**kwargs)
+
+
+@pytest.mark.parametrize('kill_before_sync', [False, True])
+@pytest.mark.parametrize('timeout_ms', [300, 30])
+def test_reenable_after_heartbeat_fault_settles_where_it_stopped(kill_before_sync, timeout_ms):
+    """Issue 11 item 10: the master dies mid-slew (after its RPDO, or after a SYNC before
+    its RPDO), the drive faults on the lost heartbeat (at rest, or still moving with a
+    short consumer time), a new master resets the fault and re-enables streaming the
+    measured position: the motor stays within a few counts of where it stopped."""
+    drive = make_drive(master_heartbeat_timeout_ms=timeout_ms,
+                       following_error_window=0xFFFFFFFF)
+    master = Master(drive)
+    master.enable()
+    for k in range(1, 16):
+        master.cycle(target=UNITS.counts_from_angle(2.0 + 0.02 * k))
+    assert drive.true_velocity > 1.0
+    if kill_before_sync:
+        master.now += PERIOD
+        master.send(cp.SYNC_COB_ID, b'')          # no RPDO follows
+    now = master.now
+    for _ in range(1000):                         # 2 s without master: fault, then rest
+        now += 0.002
+        master.frames += [(now, c, d) for c, d in drive.poll(now)]
+    master.now = round(now, 9)
+    assert drive.state is S.FAULT and drive.true_velocity == 0.0
+    assert cp.EMCY_HEARTBEAT_ERROR in master.emcy_codes()
+    held = drive.true_angle
+    # The new master: SYNC, measured position as target, fault reset, enable.
+    master.controlword = 0
+    for _ in range(3):
+        master.cycle(controlword=0, target=master.position)
+    for _ in range(30):
+        master.cycle(controlword=cp.controlword_toward(
+            master.state, previous_controlword=master.controlword), target=master.position)
+    assert master.state is S.OPERATION_ENABLED
+    master.run(0.5)
+    assert abs(UNITS.counts_from_angle(drive.true_angle) - UNITS.counts_from_angle(held)) <= 2
+    assert abs(drive.true_angle - held) <= 2 * UNITS.radians_per_count
+
+
+def test_enable_without_a_target_in_the_same_frame_holds_where_it_stands():
+    """A drive enabled by a controlword alone (over SDO, or an RPDO without the target)
+    takes its actual position as target, not a target received before its fault."""
+    drive = make_drive(following_error_window=0xFFFFFFFF)
+    master = Master(drive)
+    master.enable()
+    master.run(0.05, target=UNITS.counts_from_angle(2.3))   # moving toward 2.3
+    drive.inject_emcy(0x2310, fault=True, now=master.now)   # faults, brakes to rest
+    now = master.now
+    for _ in range(500):
+        now += 0.002
+        drive.poll(now)
+    assert drive.state is S.FAULT
+    held = drive.true_angle
+    assert held < 2.25
+    client_now = now
+    for controlword in (0x00, 0x80, 0x06, 0x07, 0x0F):
+        client_now += 0.01
+        (reply,) = [f for f in drive.on_frame(0x602, cp.encode_sdo_download_request(
+            0x6040, 0, controlword.to_bytes(2, 'little')), client_now) if f.cob_id == 0x582]
+        assert cp.decode_sdo_response(reply.data).kind is cp.SdoKind.DOWNLOAD_RESPONSE
+    assert drive.state is S.OPERATION_ENABLED
+    for _ in range(250):
+        client_now += 0.002
+        drive.poll(client_now)
+    assert abs(drive.true_angle - held) <= UNITS.radians_per_count
