@@ -50,7 +50,12 @@ import can
 import numpy as np
 
 from canfield_ros import canopen_protocol as cp
+from canfield_ros import drive_description as ddesc
 from canfield_ros.can_bus import FrameDispatcher, open_bus
+from canfield_ros.drive_boot import BootError, BootResult, SdoChannel, run_boot
+from canfield_ros.drive_description import (DEFAULT_PDO_LAYOUT, BootPlan, BootSettings,
+                                            DeviceFileError, ObjectAddress, PdoLayout,
+                                            PdoMapping)
 from canfield_ros.setpoint_stream import (JOINT_NAMES, NUM_MOTORS, MotionLimits, SetpointStream,
                                           Trajectory, make_trajectory, validate_positions)
 
@@ -72,6 +77,9 @@ BAD_FRAME_KINDS = (
     'extended_id',         # 29-bit identifiers (the protocol uses 11-bit only)
     'remote_frame',        # RTR frames
     'error_frame',         # CAN error frames reported by the interface
+    'fd_frame',            # CAN FD frames (the protocol is classic CAN)
+    'undecodable_datagram',  # udp_multicast datagrams that are not CAN frames
+    'rx_overflow',         # frames the receiver dropped (kernel receive buffer full)
 )
 
 _DRIVE_HANDLED_KINDS = {cp.FrameKind.TPDO1, cp.FrameKind.TPDO2, cp.FrameKind.EMCY,
@@ -87,6 +95,21 @@ _COMPUTE_LEAD_SECONDS = 0.0004
 _SEND_ERRORS_LOST = 20
 _RECEIVE_ERROR_SECONDS = 0.3
 _LOST_ERRNOS = {errno.ENODEV, errno.ENXIO, errno.ENETDOWN, errno.EBADF, errno.ENETUNREACH}
+_CONTROLWORD = ObjectAddress(0x6040)
+_TARGET_POSITION = ObjectAddress(0x607A)
+#: What the master can put into an RPDO.
+_RPDO_SOURCES = (_CONTROLWORD, _TARGET_POSITION)
+#: TPDO objects the master uses, and the _Drive field each one lands in.
+_TPDO_FIELDS = {ObjectAddress(0x6041): 'statusword', ObjectAddress(0x6064): 'position_counts',
+                ObjectAddress(0x606C): 'velocity_counts',
+                ObjectAddress(0x6077): 'torque_per_mille'}
+_STATUSWORD = ObjectAddress(0x6041)
+# CiA 402 homing mode: controlword bit 4 starts; statusword bits 10, 12, 13.
+_CW_HOMING_START = 1 << 4
+_SW_HOMING_ATTAINED = 1 << 12
+_SW_HOMING_ERROR = 1 << 13
+_POSITION_ACTUAL = ObjectAddress(0x6064)
+_VELOCITY_ACTUAL = ObjectAddress(0x606C)
 
 
 class BusState(enum.Enum):
@@ -108,13 +131,30 @@ class DriveConfig:
         CANopen node id, 1..127.
     units : canopen_protocol.MotorUnits
         Counts ↔ θ_i conversion for this motor.
+    device_file : str
+        Path of the drive's EDS or DCF; ``''`` is the built-in simulated drive.
+    expected_identity : tuple of int
+        Vendor id, product code, revision (0x1018 sub 1..3) expected at boot: -1 takes the
+        device file's value, 0 skips the check.
+    extra_writes : tuple of (ObjectAddress, int)
+        SDO writes after the bridge's own, in order (vendor objects).
+    homing : HomingSettings
+        CiA 402 homing of an incremental encoder (:meth:`BridgeMaster.home_drives`);
+        method 0: absolute encoder, never homed.
     """
 
     node_id: int
     units: cp.MotorUnits
+    device_file: str = ''
+    expected_identity: tuple[int, int, int] = (-1, -1, -1)
+    extra_writes: tuple[tuple[ObjectAddress, int], ...] = ()
+    homing: ddesc.HomingSettings = ddesc.HomingSettings()
 
     def __post_init__(self) -> None:
         cp.validate_node_id(self.node_id)
+        if len(self.expected_identity) != 3:
+            raise ValueError(f'expected_identity = {self.expected_identity!r} must be '
+                             '(vendor id, product code, revision)')
 
 
 @dataclass(frozen=True)
@@ -168,6 +208,16 @@ class DriveSnapshot:
         Controlword of the last RPDO1.
     dropped_out : str
         Why the drive left operation while enabled (fault, reboot), until recover; ''.
+    boot_state : str
+        ``'waiting'`` (not booted yet), ``'booting'``, ``'configured'`` (configured over
+        SDO and NMT started) or ``'error'`` (the boot failed: not started, see
+        ``boot_message``).
+    boot_message : str
+        The last boot's outcome: what was done, or the error.
+    boot_transfers : int
+        SDO transfers of the last boot.
+    boot_duration : float
+        Seconds the last boot took (NaN before the first).
     """
 
     motor: int
@@ -194,6 +244,15 @@ class DriveSnapshot:
     following_error: float
     controlword: int | None
     dropped_out: str = ''
+    boot_state: str = 'waiting'
+    boot_message: str = ''
+    boot_transfers: int = 0
+    boot_duration: float = math.nan
+
+    @property
+    def configured(self) -> bool:
+        """Configured over SDO at its last boot and started."""
+        return self.boot_state == 'configured'
 
     @property
     def following_error_bit(self) -> bool:
@@ -400,6 +459,23 @@ class _Drive:
     previous_setpoint: float = math.nan
     nmt_start_time: float = -math.inf
     dropped_out: str = ''
+    # Boot (see drive_boot): plan from the device file, or the reason there is none.
+    plan: BootPlan | None = None
+    plan_error: str = ''
+    sdo: SdoChannel | None = None
+    boot_state: str = 'waiting'
+    boot_message: str = ''
+    boot_transfers: int = 0
+    boot_duration: float = math.nan
+    boot_generation: int = 0
+    bootup: threading.Event = field(default_factory=threading.Event)
+    awaiting_bootup: bool = False
+    previous_pdo_counts: int | None = None
+    previous_pdo_time: float = -math.inf
+    od: Any = None
+    homing_writes: tuple[ddesc.SdoWrite, ...] = ()
+    # '' (not homing), 'configuring' (SDO), 'start' (controlword bit 4), 'finishing'.
+    homing: str = ''
 
     @property
     def units(self) -> cp.MotorUnits:
@@ -413,7 +489,8 @@ class _Drive:
 
     @property
     def running(self) -> bool:
-        return (self.wanted and self.reached
+        # Homing: the drive moves by itself; its setpoint follows the measured position.
+        return (self.wanted and self.reached and not self.homing
                 and self.cia402_state is cp.Cia402State.OPERATION_ENABLED)
 
 
@@ -429,6 +506,7 @@ class _Request:
     deadline: float
     done: threading.Event = field(default_factory=threading.Event)
     applied: bool = False
+    phase: str = ''             # 'boot': a recover waits for the drives' boots
     outcome: RequestOutcome | None = None
     notes: list[str] = field(default_factory=list)
 
@@ -476,6 +554,27 @@ class BridgeMaster:
         ``SCHED_FIFO`` at this priority (Linux; needs ``CAP_SYS_NICE`` or an ``rtprio``
         limit, e.g. in /etc/security/limits.conf). Refused, it goes on with normal
         scheduling and logs a warning; :attr:`sync_scheduling` says which it got.
+    pdo_layout : PdoLayout
+        Which objects the RPDOs and TPDOs carry (written to every drive at boot).
+    heartbeat_period_ms : int
+        Producer heartbeat time written to the drives (0x1017), ms, 1..65535.
+    master_heartbeat_timeout_ms : int
+        Consumer heartbeat time written to the drives (0x1016), ms: at least twice the
+        master heartbeat period; 0 = the drives do not watch the master.
+    following_error_window : float
+        Written to 0x6065 (converted to counts per motor), rad.
+    following_error_timeout_ms : int
+        Written to 0x6066, ms.
+    boot_timeout : float
+        Longest wait for a drive's boot-up frame after NMT reset communication, s.
+    sdo_timeout : float
+        Response time-out of one SDO request, s.
+    sdo_attempts : int
+        Attempts per SDO request before the boot fails on a time-out.
+
+    Every drive is booted when the bus opens and whenever it sends a boot-up frame: see
+    :mod:`canfield_ros.drive_boot`. A drive whose boot fails is not started and
+    :meth:`enable` is refused until :meth:`recover` boots it successfully.
     """
 
     def __init__(self, *, interface: str, channel: str, bitrate: int,
@@ -484,7 +583,12 @@ class BridgeMaster:
                  following_error_fault: float = 0.5, logger: Any = None,
                  bus_factory: Callable[[str, str, int], can.BusABC] = open_bus,
                  reopen_backoff: tuple[float, float] = (0.1, 5.0),
-                 switch_interval: float | None = 0.0005, sync_priority: int = 0) -> None:
+                 switch_interval: float | None = 0.0005, sync_priority: int = 0,
+                 pdo_layout: PdoLayout = DEFAULT_PDO_LAYOUT, heartbeat_period_ms: int = 100,
+                 master_heartbeat_timeout_ms: int = 1000,
+                 following_error_window: float = 0.1, following_error_timeout_ms: int = 100,
+                 boot_timeout: float = 1.0, sdo_timeout: float = 0.3,
+                 sdo_attempts: int = 3) -> None:
         if len(drives) != NUM_MOTORS:
             raise ValueError(f'drives must list {NUM_MOTORS} drives, got {len(drives)}')
         node_ids = [d.node_id for d in drives]
@@ -510,6 +614,34 @@ class BridgeMaster:
             'master_heartbeat_period', master_heartbeat_period)
         self.following_error_fault = self._checked_positive(
             'following_error_fault', following_error_fault)
+        period_ms = self.master_heartbeat_period * 1000.0
+        cp._checked_int('heartbeat_period_ms', heartbeat_period_ms, 1, 0xFFFF)
+        cp._checked_int('master_heartbeat_timeout_ms', master_heartbeat_timeout_ms, 0, 0xFFFF)
+        if master_heartbeat_timeout_ms and master_heartbeat_timeout_ms < 2.0 * period_ms:
+            raise ValueError(f'master_heartbeat_timeout_ms = {master_heartbeat_timeout_ms} '
+                             f'must be at least twice the master heartbeat period '
+                             f'({period_ms:g} ms), or the drives fault on a single late '
+                             'heartbeat')
+        cp._checked_int('following_error_timeout_ms', following_error_timeout_ms, 0, 0xFFFF)
+        self.heartbeat_period_ms = heartbeat_period_ms
+        self.master_heartbeat_timeout_ms = master_heartbeat_timeout_ms
+        self.following_error_window = self._checked_positive('following_error_window',
+                                                             following_error_window)
+        self.following_error_timeout_ms = following_error_timeout_ms
+        self.boot_timeout = self._checked_positive('boot_timeout', boot_timeout)
+        self.sdo_timeout = self._checked_positive('sdo_timeout', sdo_timeout)
+        if not (isinstance(sdo_attempts, int) and 1 <= sdo_attempts <= 10):
+            raise ValueError(f'sdo_attempts = {sdo_attempts!r} must be an integer in 1..10')
+        self.sdo_attempts = sdo_attempts
+        ddesc.interpolation_time_period(self.sync_period)  # ValueError if it has no form
+        if not isinstance(pdo_layout, PdoLayout):
+            raise ValueError(f'pdo_layout = {pdo_layout!r} must be a PdoLayout')
+        for pdo in pdo_layout.rpdos:
+            for address in pdo:
+                if address not in _RPDO_SOURCES:
+                    raise ValueError(f'RPDO object {address}: the bridge streams only '
+                                     f'{", ".join(str(a) for a in _RPDO_SOURCES)}')
+        self.pdo_layout = pdo_layout
         self._logger = logger or logging.getLogger(__name__)
         self._bus_factory = bus_factory
         self._backoff_first, self._backoff_max = reopen_backoff
@@ -521,6 +653,8 @@ class BridgeMaster:
         self._drives = [_Drive(i, d) for i, d in enumerate(drives)]
         self._drive_by_node = {d.config.node_id: d for d in self._drives}
         self._stream = SetpointStream(limits, self.sync_period)
+        for d in self._drives:
+            self._prepare_boot(d)
         self._halt = False
         self._requests: collections.deque[_Request] = collections.deque()
         self._throttle = _Throttle(1.0)
@@ -653,8 +787,11 @@ class BridgeMaster:
         dispatcher = FrameDispatcher(bus, on_error=self._on_receive_error)
         for drive in self._drives:
             node = drive.config.node_id
-            dispatcher.add_handler(cp.tpdo1_cob_id(node), self._on_tpdo1)
-            dispatcher.add_handler(cp.tpdo2_cob_id(node), self._on_tpdo2)
+            if drive.plan is not None:
+                for mapping in drive.plan.tpdos:
+                    dispatcher.add_handler(mapping.cob_id(node),
+                                           self._make_tpdo_handler(drive, mapping))
+            dispatcher.add_handler(cp.sdo_tx_cob_id(node), self._make_sdo_handler(drive))
             dispatcher.add_handler(cp.emcy_cob_id(node), self._on_emcy)
             dispatcher.add_handler(cp.heartbeat_cob_id(node), self._on_heartbeat)
         dispatcher.add_fallback(self._on_other_frame)
@@ -673,13 +810,166 @@ class BridgeMaster:
         if reopened:
             self._logger.warning(f'CAN bus {self.interface}:{self.channel} reopened '
                                  f'(reopen #{self._reopen_count})')
-        # A (re)opened bus: start the drives' communication so their PDOs flow (NMT
-        # operational is not enabled: the drives stay disabled until asked).
+        # A (re)opened bus: boot and configure every drive (they may have been reset or
+        # power-cycled meanwhile); each is NMT-started once configured, and stays
+        # disabled until asked.
         for drive in self._drives:
-            self._send(can.Message(arbitration_id=cp.NMT_COB_ID, is_extended_id=False,
-                                   data=cp.encode_nmt(cp.NmtCommand.START,
-                                                      drive.config.node_id)))
+            self._start_boot(drive, 'bus opened' if not reopened else 'bus reopened')
         return True
+
+    # ================================================================== drive boot
+    def _boot_settings(self, d: _Drive, identity: ddesc.Identity) -> BootSettings:
+        units = d.units
+        limits = self._stream.limits
+        ends = sorted((_counts_from_angle(units, float(limits.lower[d.motor])),
+                       _counts_from_angle(units, float(limits.upper[d.motor]))))
+        window = min(cp.UINT32_MAX - 1,
+                     max(1, round(self.following_error_window / units.radians_per_count)))
+        return BootSettings(
+            master_node_id=self.master_node_id,
+            master_heartbeat_timeout_ms=self.master_heartbeat_timeout_ms,
+            heartbeat_period_ms=self.heartbeat_period_ms, sync_period=self.sync_period,
+            following_error_window=window,
+            following_error_timeout_ms=self.following_error_timeout_ms,
+            position_limits_counts=(ends[0], ends[1]), identity=identity,
+            extra_writes=tuple(d.config.extra_writes))
+
+    def _prepare_boot(self, d: _Drive) -> None:
+        """Read the drive's description and make its boot plan; a problem makes the drive
+        ERROR (reported, never started), not the master."""
+        node = d.config.node_id
+        source = d.config.device_file or 'the built-in simulated drive'
+        try:
+            od = ddesc.load_object_dictionary(d.config.device_file, node)
+            identity = ddesc.Identity.from_dictionary(od).overridden(*d.config.expected_identity)
+            plan = ddesc.boot_plan(od, node, self._boot_settings(d, identity), self.pdo_layout)
+            homing = (ddesc.homing_plan(od, d.config.homing) if d.config.homing.needed
+                      else ())
+        except (DeviceFileError, ValueError) as error:
+            d.plan = None
+            d.plan_error = f'node {node} ({source}): {error}'
+            d.boot_state, d.boot_message = 'error', d.plan_error
+            self._logger.error(f'{JOINT_NAMES[d.motor]}: {d.plan_error}; the drive will '
+                               'not be started')
+            return
+        d.plan, d.plan_error, d.od, d.homing_writes = plan, '', od, homing
+        if d.sdo is None or d.sdo.node_id != node:
+            d.sdo = SdoChannel(node, od, self._send_frame, timeout=self.sdo_timeout,
+                               attempts=self.sdo_attempts)
+
+    def _send_frame(self, cob_id: int, data: bytes) -> bool:
+        return self._send(can.Message(arbitration_id=cob_id, is_extended_id=False, data=data))
+
+    def _start_boot(self, d: _Drive, reason: str) -> None:
+        """Boot ``d`` in a thread of its own (drives boot in parallel); supersedes a boot
+        under way."""
+        with self._lock:
+            d.boot_generation += 1
+            generation = d.boot_generation
+            d.position_counts = d.previous_pdo_counts = None
+            d.statusword = d.cia402_state = None
+            d.velocity_counts = d.torque_per_mille = None
+            d.nmt_start_time = -math.inf
+            if d.plan is None:
+                d.awaiting_bootup = False
+                d.boot_state, d.boot_message = 'error', d.plan_error
+                return
+            d.boot_state, d.boot_message = 'booting', f'booting ({reason})'
+            d.awaiting_bootup = True
+        threading.Thread(target=self._boot_thread, args=(d, generation), daemon=True,
+                         name=f'canfield-boot-{d.config.node_id}').start()
+
+    def _boot_thread(self, d: _Drive, generation: int) -> None:
+        node = d.config.node_id
+        plan, sdo = d.plan, d.sdo
+        assert plan is not None and sdo is not None
+
+        def send_nmt(command: cp.NmtCommand) -> bool:
+            return self._send_frame(cp.NMT_COB_ID, cp.encode_nmt(command, node))
+
+        result: BootResult = run_boot(
+            plan, sdo, send_nmt=send_nmt, bootup=d.bootup, boot_timeout=self.boot_timeout,
+            cancelled=lambda: d.boot_generation != generation or not self._running)
+        with self._lock:
+            if d.boot_generation != generation:
+                return  # superseded by a newer boot
+            d.awaiting_bootup = False
+            d.boot_transfers, d.boot_duration = result.transfers, result.duration
+            d.boot_message = result.message
+            d.boot_state = 'configured' if result.success else 'error'
+            if result.success:
+                d.nmt_state = cp.NmtState.OPERATIONAL
+                d.nmt_start_time = time.monotonic()
+        if result.success:
+            self._logger.info(f'{JOINT_NAMES[d.motor]} (node {node}): {result.message}')
+        else:
+            self._logger.error(f'{JOINT_NAMES[d.motor]} (node {node}) boot failed: '
+                               f'{result.message}; not started (recover boots it again)')
+
+    def wait_for_boot(self, timeout: float) -> bool:
+        """Wait until no drive is booting; True if every drive is configured."""
+        deadline = time.monotonic() + timeout
+        while True:
+            with self._lock:
+                states = [d.boot_state for d in self._drives]
+            if 'booting' not in states and 'waiting' not in states:
+                return all(state == 'configured' for state in states)
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.005)
+
+    def _make_sdo_handler(self, d: _Drive) -> Callable[[can.Message], None]:
+        def on_sdo_response(msg: can.Message) -> None:
+            sdo = d.sdo
+            if sdo is not None and sdo.active:
+                self._count_rx(msg)
+                sdo.on_response(msg)
+            else:
+                self._on_other_frame(msg)
+        return on_sdo_response
+
+    def _make_tpdo_handler(self, d: _Drive, mapping: PdoMapping
+                           ) -> Callable[[can.Message], None]:
+        fields = [(_TPDO_FIELDS.get(entry.address), i) for i, entry in enumerate(mapping.entries)]
+        fields = [(name, i) for name, i in fields if name is not None]
+        status_at = next((i for name, i in fields if name == 'statusword'), None)
+        has_position = any(name == 'position_counts' for name, _ in fields)
+        estimate_velocity = has_position and all(
+            _VELOCITY_ACTUAL not in m.addresses for m in (d.plan.tpdos if d.plan else ()))
+        period = self.sync_period
+
+        def on_tpdo(msg: can.Message) -> None:
+            self._count_rx(msg)
+            try:
+                values = mapping.decode(msg.data)
+            except cp.ProtocolError as error:
+                self._bad_frame('wrong_length', msg, str(error))
+                return
+            state = None
+            if status_at is not None:
+                try:
+                    state = cp.state_from_statusword(values[status_at])
+                except cp.ProtocolError as error:
+                    self._bad_frame('invalid_statusword', msg, str(error))
+                    return
+            now = time.monotonic()
+            with self._lock:
+                for name, i in fields:
+                    setattr(d, name, values[i])
+                if state is not None:
+                    d.cia402_state = state
+                    d.pdo_time = now
+                if estimate_velocity:
+                    # No velocity actual mapped: the difference of two positions, over
+                    # the whole number of SYNC periods between them (receive times jitter).
+                    previous, d.previous_pdo_counts = d.previous_pdo_counts, d.position_counts
+                    elapsed, d.previous_pdo_time = now - d.previous_pdo_time, now
+                    if previous is None or d.position_counts is None:
+                        d.velocity_counts = None
+                    else:
+                        periods = max(1, round(elapsed / period))
+                        d.velocity_counts = (d.position_counts - previous) / (periods * period)
+        return on_tpdo
 
     def _close_bus(self) -> None:
         with self._lock:
@@ -752,7 +1042,7 @@ class BridgeMaster:
             return
         dispatcher = self._dispatcher
         if dispatcher is not None:
-            error_frames = dispatcher.counts().get('error_frame', 0)
+            error_frames = dispatcher.counts(include_bus=False).get('error_frame', 0)
             if error_frames != self._error_frames_seen:
                 self._error_frames_seen = error_frames
                 self._error_until = now + 1.0
@@ -771,37 +1061,6 @@ class BridgeMaster:
         if self._throttle(f'bad-{kind}'):
             self._logger.warning(f'ignored CAN frame 0x{msg.arbitration_id:03X} '
                                  f'[{msg.dlc}] {bytes(msg.data).hex(" ")}: {kind}: {detail}')
-
-    def _on_tpdo1(self, msg: can.Message) -> None:
-        self._count_rx(msg)
-        drive = self._drive_by_node[msg.arbitration_id - 0x180]
-        try:
-            statusword, position = cp.decode_tpdo1(msg.data)
-        except cp.ProtocolError as error:
-            self._bad_frame('wrong_length', msg, str(error))
-            return
-        try:
-            state = cp.state_from_statusword(statusword)
-        except cp.ProtocolError as error:
-            self._bad_frame('invalid_statusword', msg, str(error))
-            return
-        with self._lock:
-            drive.statusword = statusword
-            drive.cia402_state = state
-            drive.position_counts = position
-            drive.pdo_time = time.monotonic()
-
-    def _on_tpdo2(self, msg: can.Message) -> None:
-        self._count_rx(msg)
-        drive = self._drive_by_node[msg.arbitration_id - 0x280]
-        try:
-            velocity, torque = cp.decode_tpdo2(msg.data)
-        except cp.ProtocolError as error:
-            self._bad_frame('wrong_length', msg, str(error))
-            return
-        with self._lock:
-            drive.velocity_counts = velocity
-            drive.torque_per_mille = torque
 
     def _on_emcy(self, msg: can.Message) -> None:
         self._count_rx(msg)
@@ -832,24 +1091,31 @@ class BridgeMaster:
             self._bad_frame('malformed_heartbeat', msg, str(error))
             return
         now = time.monotonic()
-        booted = False
+        booted = expected = False
         with self._lock:
             booted = state is cp.NmtState.BOOTUP
             drive.nmt_state = state
             drive.heartbeat_time = now
             if booted:
-                # A reboot (power loss) drops the drive out of operation: it must be
-                # enabled again explicitly, from its measured position.
                 drive.boot_count += 1
-                if drive.wanted:
-                    drive.dropped_out = 'rebooted while enabled (power loss?): call recover'
-                drive.wanted = drive.reached = False
-                drive.position_counts = None
-                drive.statusword = drive.cia402_state = None
-                drive.nmt_start_time = -math.inf
-        if booted:
+                expected = drive.awaiting_bootup
+                if expected:
+                    # The answer to our own NMT reset communication.
+                    drive.awaiting_bootup = False
+                    drive.bootup.set()
+                else:
+                    # A reboot (power loss, reset) drops the drive out of operation and
+                    # loses its configuration: it is booted again, and must be enabled
+                    # again explicitly, from its measured position.
+                    if drive.wanted:
+                        drive.dropped_out = ('rebooted while enabled (power loss?): '
+                                             'reconfigured, call recover')
+                    drive.wanted = drive.reached = False
+        if booted and not expected:
             self._logger.warning(f'{JOINT_NAMES[drive.motor]} (node {drive.config.node_id}) '
-                                 'booted (power loss or reset): disabled until enabled again')
+                                 'booted (power loss or reset): configuring it again; '
+                                 'disabled until enabled again')
+            self._start_boot(drive, 'the drive rebooted')
 
     def _on_other_frame(self, msg: can.Message) -> None:
         # Error, remote and 29-bit frames never get here: the dispatcher counts and drops
@@ -956,11 +1222,13 @@ class BridgeMaster:
         """
         received = time.monotonic()
         try:
+            start = received if start_time is None else start_time
+            # Validation grows with the message: done before taking the lock the SYNC
+            # thread needs every cycle (make_trajectory bounds the message's size).
+            trajectory = make_trajectory(start, times, positions, velocities,
+                                         self._stream.limits)
             with self._lock:
                 self._check_accepting()
-                start = received if start_time is None else start_time
-                trajectory = make_trajectory(start, times, positions, velocities,
-                                             self._stream.limits)
                 streamed = self._stream.set_trajectory(trajectory, received)
                 self._pending_command_time = _latency_start(received_at, received)
             return streamed
@@ -1024,6 +1292,112 @@ class BridgeMaster:
         """Start an :meth:`enable` without waiting; returns an event set when it is done."""
         return self._submit('enable', timeout).done
 
+    # ================================================================== homing
+    def _homing_refusal(self) -> str:
+        refusal = self._boot_refusal('homing')
+        if refusal:
+            return refusal
+        if self._halt:
+            return 'homing refused: halted (enable first)'
+        if not all(d.running for d in self._drives):
+            return ('homing refused: the drives are not all enabled (call enable first; '
+                    'homing needs OPERATION ENABLED)')
+        stream = self._stream
+        if stream.trajectory is not None or np.any(stream.velocity != 0.0) or np.any(
+                np.abs(stream.goal_position - stream.position) > 1e-9):
+            return 'homing refused: the joint is moving (wait until it holds)'
+        if any(d.homing for d in self._drives):
+            return 'homing refused: homing is already running'
+        return ''
+
+    def home_drives(self, timeout: float = 30.0) -> RequestOutcome:
+        """Home every drive whose :attr:`DriveConfig.homing` method is not 0, in parallel.
+
+        CiA 402 homing mode: the homing objects and 0x6060 = 6 over SDO, controlword bit
+        4 until the statusword reports homing attained (bit 12 with target reached, bit
+        10) or a homing error (bit 13), then 0x6060 = 8 again and the setpoint re-seated
+        at the measured (now homed) position. Drives with absolute encoders are left
+        alone. Refused while the joint moves, while halted, and unless every drive is
+        configured and enabled. Blocks the caller up to ``timeout`` seconds.
+        """
+        with self._lock:
+            refusal = self._homing_refusal()
+            if refusal:
+                return RequestOutcome(False, refusal)
+            homed = [d for d in self._drives if d.config.homing.needed]
+            if not homed:
+                return RequestOutcome(True, 'no drive needs homing (every homing.method is '
+                                      '0: absolute encoders keep zero_offset)')
+            for d in homed:
+                d.homing = 'configuring'
+        deadline = time.monotonic() + timeout
+        results: dict[int, str] = {}
+        threads = [threading.Thread(target=lambda d=d: results.__setitem__(
+            d.motor, self._home_one(d, deadline)), name=f'canfield-home-{d.config.node_id}',
+            daemon=True) for d in homed]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join(max(0.0, deadline - time.monotonic()) + 5.0)
+        failed = [f'{JOINT_NAMES[d.motor]} (node {d.config.node_id}): {results.get(d.motor)}'
+                  for d in homed if results.get(d.motor, 'no result') != '']
+        if failed:
+            return RequestOutcome(False, 'homing failed: ' + '; '.join(failed))
+        return RequestOutcome(True, 'homed nodes '
+                              f'{[d.config.node_id for d in homed]} (homing attained); back '
+                              'in cyclic synchronous position mode, setpoints at the measured '
+                              'positions')
+
+    def _home_one(self, d: _Drive, deadline: float) -> str:
+        """Home one drive; '' on success, else the reason. Always leaves homing mode."""
+        sdo = d.sdo
+        assert sdo is not None
+        error = ''
+        try:
+            for write in d.homing_writes:
+                sdo.download(write)
+            _, confirm = ddesc.mode_writes(d.od, ddesc.MODE_HOMING)
+            if sdo.upload(confirm) != ddesc.MODE_HOMING:
+                raise BootError('0x6061 does not report homing mode after 0x6060 = 6')
+            with self._lock:
+                d.homing = 'start'
+                start_cycle = self._cycle
+            while True:
+                with self._lock:
+                    word = d.statusword or 0
+                    fresh = self._cycle >= start_cycle + 3  # bit 4 went out, TPDO came back
+                    state = d.cia402_state
+                if fresh and word & _SW_HOMING_ERROR:
+                    raise BootError(f'the drive reports a homing error (statusword '
+                                    f'0x{word:04X}, method {d.config.homing.method})')
+                if fresh and word & _SW_HOMING_ATTAINED and word & cp.SW_TARGET_REACHED:
+                    break
+                if state is not cp.Cia402State.OPERATION_ENABLED and fresh:
+                    raise BootError(f'the drive left OPERATION ENABLED while homing '
+                                    f'({state.name if state else "no state"})')
+                if time.monotonic() > deadline:
+                    raise BootError(f'homing not attained before the time-out (statusword '
+                                    f'0x{word:04X})')
+                time.sleep(self.sync_period)
+        except BootError as failure:
+            error = str(failure)
+        finally:
+            with self._lock:
+                d.homing = 'finishing'
+            try:
+                write, confirm = ddesc.mode_writes(d.od, cp.MODE_CYCLIC_SYNCHRONOUS_POSITION)
+                sdo.download(write)
+                if sdo.upload(confirm) != cp.MODE_CYCLIC_SYNCHRONOUS_POSITION:
+                    raise BootError('0x6061 does not report CSP after 0x6060 = 8')
+            except BootError as failure:
+                error = (error + '; ' if error else '') + f'back to CSP: {failure}'
+            with self._lock:
+                d.homing = ''
+                d.reached = False  # re-enters from the measured (homed) position
+                if math.isfinite(d.measured) and self._stream.initialized:
+                    self._stream.reset_motor(d.motor, d.measured)
+        return error
+
     # ================================================================== snapshots
     def drive_snapshots(self) -> list[DriveSnapshot]:
         """Per-drive state, motors 1..3."""
@@ -1049,7 +1423,9 @@ class BridgeMaster:
                     setpoint_velocity=float(setpoint_velocity[d.motor]),
                     target_counts=d.target_counts,
                     following_error=float(following) if math.isfinite(following) else 0.0,
-                    controlword=d.controlword, dropped_out=d.dropped_out))
+                    controlword=d.controlword, dropped_out=d.dropped_out,
+                    boot_state=d.boot_state, boot_message=d.boot_message,
+                    boot_transfers=d.boot_transfers, boot_duration=d.boot_duration))
             return snapshots
 
     def _dispatcher_counts(self) -> collections.Counter[str]:
@@ -1066,11 +1442,14 @@ class BridgeMaster:
             bad = dict(self._bad)
             # The dispatcher drops these before any handler sees them.
             for ours, theirs in (('extended_id', 'extended'), ('remote_frame', 'remote'),
-                                 ('error_frame', 'error_frame'),
+                                 ('error_frame', 'error_frame'), ('fd_frame', 'fd_frame'),
+                                 ('undecodable_datagram', 'undecodable_datagram'),
+                                 ('rx_overflow', 'rx_overflow'),
                                  ('handler_error', 'handler_error')):
                 bad[ours] = bad.get(ours, 0) + counts.get(theirs, 0)
-            dropped = counts.get('extended', 0) + counts.get('remote', 0) \
-                + counts.get('error_frame', 0)
+            dropped = sum(counts.get(kind, 0) for kind in (
+                'extended', 'remote', 'error_frame', 'fd_frame', 'undecodable_datagram',
+                'rx_overflow'))
             return BusSnapshot(
                 state=self._bus_state, interface=self.interface, channel=self.channel,
                 frames_rx=self._frames_rx + dropped, frames_tx=self._frames_tx, bad_frames=bad,
@@ -1242,7 +1621,7 @@ class BridgeMaster:
                 # The target the drive works on now is the one sent last cycle.
                 d.previous_setpoint = (_angle_from_counts(d.units, d.target_counts)
                                        if d.target_counts is not None else math.nan)
-                if d.nmt_state in (cp.NmtState.PRE_OPERATIONAL, cp.NmtState.BOOTUP):
+                if d.nmt_state is cp.NmtState.PRE_OPERATIONAL:
                     self._nmt_start(d, now)
                 if d.wanted and d.reached \
                         and d.cia402_state is not cp.Cia402State.OPERATION_ENABLED:
@@ -1263,6 +1642,8 @@ class BridgeMaster:
                                          fault_reset=d.reset_requested,
                                          previous_controlword=d.controlword or 0,
                                          halt=self._halt)
+                if d.homing == 'start' and d.cia402_state is cp.Cia402State.OPERATION_ENABLED:
+                    word |= _CW_HOMING_START
                 if d.position_counts is None or not math.isfinite(setpoint[d.motor]):
                     d.target_counts = None
                     continue
@@ -1273,9 +1654,13 @@ class BridgeMaster:
                     target = d.position_counts
                 d.target_counts = target
                 d.controlword = word
-                messages.append(can.Message(arbitration_id=cp.rpdo1_cob_id(d.config.node_id),
-                                            is_extended_id=False,
-                                            data=cp.encode_rpdo1(word, target)))
+                assert d.plan is not None  # a drive without a plan reports no position
+                node = d.config.node_id
+                for mapping in d.plan.rpdos:
+                    messages.append(can.Message(
+                        arbitration_id=mapping.cob_id(node), is_extended_id=False,
+                        data=mapping.encode([word if a == _CONTROLWORD else target
+                                             for a in mapping.addresses])))
             streamed = np.array([
                 _angle_from_counts(d.units, d.target_counts) if d.target_counts is not None
                 else math.nan for d in self._drives])
@@ -1303,6 +1688,9 @@ class BridgeMaster:
                            'position until recover')
 
     def _nmt_start(self, d: _Drive, now: float) -> None:
+        """NMT start a configured drive that is not OPERATIONAL (at most every 0.5 s)."""
+        if d.boot_state != 'configured':
+            return  # only its boot starts it
         if d.nmt_state is not cp.NmtState.OPERATIONAL and now - d.nmt_start_time > 0.5:
             d.nmt_start_time = now
             self._send(can.Message(arbitration_id=cp.NMT_COB_ID, is_extended_id=False,
@@ -1338,36 +1726,65 @@ class BridgeMaster:
             if stream.initialized:
                 stream.hold()
         elif request.kind in ('enable', 'recover'):
-            was_halted = self._halt
-            self._halt = False
-            recover = request.kind == 'recover'
-            for d in self._drives:
-                self._nmt_start(d, now)
-                if d.cia402_state is cp.Cia402State.FAULT and not recover:
-                    request.notes.append(f'node {d.config.node_id} is in FAULT'
-                                         + (f' (EMCY 0x{d.last_emcy.error_code:04X} '
-                                            f'{d.last_emcy.description})' if d.last_emcy
-                                            and d.emcy_active else '')
-                                         + ': call recover')
-                    continue
-                if recover:
-                    d.reset_requested = d.cia402_state in (cp.Cia402State.FAULT,
-                                                           cp.Cia402State.FAULT_REACTION_ACTIVE)
-                    if d.running and abs(d.previous_setpoint - d.measured) \
-                            > self.following_error_fault:
-                        # Enabled but not following (e.g. an unreported blockage):
-                        # restart it from where it is.
-                        d.reached = False
-                        stream.reset_motor(d.motor, d.measured)
-                d.wanted = True
-                d.dropped_out = ''
-            if stream.initialized:
-                measured = np.array([d.measured for d in self._drives])
-                if was_halted or not any(d.running for d in self._drives):
-                    if np.all(np.isfinite(measured)):
-                        stream.reset(measured)
-                else:
-                    stream.hold()
+            if request.kind == 'recover':
+                for d in self._drives:
+                    if d.boot_state in ('error', 'waiting'):
+                        self._start_boot(d, 'recover')
+            if any(d.boot_state == 'booting' for d in self._drives):
+                # Boots under way (start-up, a reboot, recover): enable once they end.
+                request.phase = 'boot'
+                return
+            self._apply_enable(request, now)
+
+    def _boot_refusal(self, kind: str) -> str:
+        """Why ``kind`` cannot enable the drives now ('' if every drive is configured)."""
+        unconfigured = [d for d in self._drives if d.boot_state != 'configured']
+        if not unconfigured:
+            return ''
+        reasons = '; '.join(
+            f'{JOINT_NAMES[d.motor]} (node {d.config.node_id}) '
+            + ('is still booting' if d.boot_state in ('booting', 'waiting')
+               else f'failed to boot: {d.boot_message}')
+            for d in unconfigured)
+        return (f'{kind} refused: the joint needs all three drives configured; {reasons}'
+                + ('' if kind == 'recover' else ' (recover boots failed drives again)'))
+
+    def _apply_enable(self, request: _Request, now: float) -> None:
+        refusal = self._boot_refusal(request.kind)
+        if refusal:
+            request.finish(False, refusal)
+            return
+        stream = self._stream
+        was_halted = self._halt
+        self._halt = False
+        recover = request.kind == 'recover'
+        for d in self._drives:
+            self._nmt_start(d, now)
+            if d.cia402_state is cp.Cia402State.FAULT and not recover:
+                request.notes.append(f'node {d.config.node_id} is in FAULT'
+                                     + (f' (EMCY 0x{d.last_emcy.error_code:04X} '
+                                        f'{d.last_emcy.description})' if d.last_emcy
+                                        and d.emcy_active else '')
+                                     + ': call recover')
+                continue
+            if recover:
+                d.reset_requested = d.cia402_state in (cp.Cia402State.FAULT,
+                                                       cp.Cia402State.FAULT_REACTION_ACTIVE)
+                if d.running and abs(d.previous_setpoint - d.measured) \
+                        > self.following_error_fault:
+                    # Enabled but not following (e.g. an unreported blockage):
+                    # restart it from where it is.
+                    d.reached = False
+                    stream.reset_motor(d.motor, d.measured)
+            d.wanted = True
+            d.dropped_out = ''
+        if stream.initialized:
+            measured = np.array([d.measured for d in self._drives])
+            if was_halted or not any(d.running for d in self._drives):
+                if np.all(np.isfinite(measured)):
+                    stream.reset(measured)
+            else:
+                stream.hold()
 
     def _check_done(self, request: _Request, now: float) -> None:
         if request.kind == 'disable':
@@ -1378,6 +1795,17 @@ class BridgeMaster:
             elif now > request.deadline:
                 request.finish(False, 'still in OPERATION ENABLED after the time-out: nodes '
                                f'{[d.config.node_id for d in left]}')
+            return
+        if request.kind in ('enable', 'recover') and request.phase == 'boot':
+            if any(d.boot_state == 'booting' for d in self._drives):
+                if now > request.deadline:
+                    request.finish(False, f'{request.kind} timed out while drives boot: '
+                                   + '; '.join(f'node {d.config.node_id}: {d.boot_message}'
+                                               for d in self._drives
+                                               if d.boot_state == 'booting'))
+                return
+            request.phase = ''
+            self._apply_enable(request, now)
             return
         if request.kind in ('enable', 'recover'):
             wanted = [d for d in self._drives if d.wanted]
@@ -1403,6 +1831,9 @@ class BridgeMaster:
                                + ('; ' + '; '.join(request.notes) if request.notes else ''))
 
     def _describe_drive(self, d: _Drive) -> str:
+        if d.boot_state != 'configured':
+            return (f'node {d.config.node_id} not configured ({d.boot_state}: '
+                    f'{d.boot_message})')
         if d.position_counts is None:
             nmt = d.nmt_state.name if d.nmt_state is not None else 'no heartbeat'
             return f'node {d.config.node_id} sends no PDOs (NMT {nmt})'

@@ -104,8 +104,10 @@ from canfield_ros.parameters import parameter_descriptor
 from canfield_ros.qos import DIAGNOSTICS_QOS, FEEDBACK_QOS, TRAJECTORY_QOS
 from canfield_ros.bridge_master import (BAD_FRAME_KINDS, BridgeMaster, BusSnapshot, BusState,
                                         DriveConfig, DriveSnapshot)
-from canfield_ros.ros_conversions import received_time_ns
-from canfield_ros.setpoint_stream import JOINT_NAMES, MotionLimits
+from canfield_ros.drive_description import (HomingSettings, ObjectAddress, PdoLayout,
+                                            parse_sdo_write)
+from canfield_ros.ros_conversions import received_time_ns, summarize_values
+from canfield_ros.setpoint_stream import JOINT_NAMES, MAX_TRAJECTORY_POINTS, MotionLimits
 
 __all__ = ['CanBridgeNode', 'main', 'DEFAULT_PARAMETERS', 'diagnostic_level_for_drive']
 
@@ -138,6 +140,27 @@ DEFAULT_PARAMETERS: dict[str, Any] = {
     'rated_torque': [2.0, 2.0, 2.0],
     'master_node_id': 127,
     'master_heartbeat_period_ms': 100,
+    'device_files': ['', '', ''],
+    'expected_vendor_id': [-1, -1, -1],
+    'expected_product_code': [-1, -1, -1],
+    'expected_revision': [-1, -1, -1],
+    'extra_sdo_writes': ['', '', ''],
+    'heartbeat_period_ms': 100,
+    'master_heartbeat_timeout_ms': 1000,
+    'following_error_window': 0.1,
+    'following_error_timeout_ms': 100,
+    'homing.method': [0, 0, 0],
+    'homing.offset': [0, 0, 0],
+    'homing.speed_switch': [0, 0, 0],
+    'homing.speed_zero': [0, 0, 0],
+    'homing.acceleration': [0, 0, 0],
+    'homing_timeout': 30.0,
+    # boot and PDO layout (config/can_bridge.yaml)
+    'boot_timeout': 1.0,
+    'sdo_timeout': 0.3,
+    'sdo_attempts': 3,
+    'pdo.rpdo': ['0x6040 0x607A'],
+    'pdo.tpdo': ['0x6041 0x6064 0x6077'],
 }
 
 
@@ -201,10 +224,102 @@ _DESCRIPTORS: dict[str, ParameterDescriptor] = {
     'master_node_id': parameter_descriptor('Node id of the heartbeat the bridge produces '
                                   '(0x700 + id); not a drive id', read_only=True,
                                   integer_range=(1, 127)),
-    'master_heartbeat_period_ms': parameter_descriptor('Period of the bridge heartbeat [ms]; keep '
-                                              'below the drives\' consumer time',
+    'master_heartbeat_period_ms': parameter_descriptor('Period of the bridge heartbeat [ms]; at '
+                                              'most half the drives\' consumer time',
                                               integer_range=(10, 10_000)),
+    'device_files': parameter_descriptor(
+        'EDS or DCF of each drive, motor 1 first; empty = the built-in simulated drive '
+        '(config/drives.yaml)', read_only=True, constraints='3 paths (.eds/.dcf) or empty'),
+    'expected_vendor_id': parameter_descriptor(
+        'Vendor id (0x1018 sub 1) checked at boot, per motor: -1 = from the device file, '
+        '0 = not checked', read_only=True, constraints='3 integers, -1..0xFFFFFFFF'),
+    'expected_product_code': parameter_descriptor(
+        'Product code (0x1018 sub 2) checked at boot, per motor: -1 = from the device '
+        'file, 0 = not checked', read_only=True, constraints='3 integers, -1..0xFFFFFFFF'),
+    'expected_revision': parameter_descriptor(
+        'Revision number (0x1018 sub 3) checked at boot, per motor: -1 = from the device '
+        'file, 0 = not checked', read_only=True, constraints='3 integers, -1..0xFFFFFFFF'),
+    'extra_sdo_writes': parameter_descriptor(
+        'Vendor SDO writes after the bridge\'s own, per motor: space-separated '
+        '0xIIII:SS=VALUE', read_only=True, constraints='3 strings'),
+    'heartbeat_period_ms': parameter_descriptor(
+        'Producer heartbeat time written to every drive, 0x1017 [ms]', read_only=True,
+        integer_range=(1, 65535)),
+    'master_heartbeat_timeout_ms': parameter_descriptor(
+        'Consumer heartbeat time of the bridge written to every drive, 0x1016 [ms]; at '
+        'least twice master_heartbeat_period_ms; 0 = not watched', read_only=True,
+        integer_range=(0, 65535)),
+    'following_error_window': parameter_descriptor(
+        'Following error window written to every drive, 0x6065 [rad]', read_only=True,
+        float_range=(1e-6, 10.0)),
+    'following_error_timeout_ms': parameter_descriptor(
+        'Following error time-out written to every drive, 0x6066 [ms]', read_only=True,
+        integer_range=(0, 65535)),
+    'homing.method': parameter_descriptor(
+        'CiA 402 homing method 0x6098 per motor (35/37: current position is home, 19: home '
+        'switch); 0 = absolute encoder, never homed', read_only=True,
+        constraints='3 integers, -128..127'),
+    'homing.offset': parameter_descriptor(
+        'Home offset 0x607C per motor: position actual at home [counts]', read_only=True,
+        constraints='3 integers (i32)'),
+    'homing.speed_switch': parameter_descriptor(
+        'Homing speed during the search for the switch, 0x6099:1 [counts/s]',
+        read_only=True, constraints='3 integers >= 0'),
+    'homing.speed_zero': parameter_descriptor(
+        'Homing speed during the search for zero, 0x6099:2 [counts/s]', read_only=True,
+        constraints='3 integers >= 0'),
+    'homing.acceleration': parameter_descriptor(
+        'Homing acceleration 0x609A [counts/s^2]', read_only=True,
+        constraints='3 integers >= 0'),
+    'homing_timeout': parameter_descriptor('Longest run of the home_drives service [s]',
+                                           float_range=(0.5, 600.0)),
+    'boot_timeout': parameter_descriptor(
+        'Longest wait for a drive\'s boot-up frame after NMT reset communication [s]',
+        read_only=True, float_range=(0.05, 30.0)),
+    'sdo_timeout': parameter_descriptor('Response time-out of one SDO request [s]',
+                                        read_only=True, float_range=(0.005, 10.0)),
+    'sdo_attempts': parameter_descriptor('Attempts per SDO request before a boot fails',
+                                         read_only=True, integer_range=(1, 10)),
+    'pdo.rpdo': parameter_descriptor(
+        'Objects of RPDO1, RPDO2, ...: one string per PDO, space-separated 0xIIII[:SS]; '
+        'must carry 0x6040 and 0x607A', read_only=True, constraints='1..4 strings'),
+    'pdo.tpdo': parameter_descriptor(
+        'Objects of TPDO1, TPDO2, ...: one string per PDO, space-separated 0xIIII[:SS]; '
+        'must carry 0x6041 and 0x6064 (0x6077 torque, 0x606C velocity optional)',
+        read_only=True, constraints='1..4 strings'),
 }
+
+
+def pdo_layout_from_parameters(values: dict[str, Any]) -> PdoLayout:
+    """The :class:`PdoLayout` of the ``pdo.rpdo`` / ``pdo.tpdo`` parameters."""
+    def split(name: str) -> list[list[str]]:
+        value = values[name]
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+            raise ValueError(f'parameter {name} = {value!r} must be a list of strings')
+        return [v.split() for v in value]
+    try:
+        return PdoLayout.from_strings(split('pdo.rpdo'), split('pdo.tpdo'))
+    except ValueError as error:
+        raise ValueError(f'PDO layout (pdo.rpdo, pdo.tpdo): {error}') from None
+
+
+def _identity_overrides(values: dict[str, Any]) -> list[tuple[int, int, int]]:
+    columns = []
+    for name in ('expected_vendor_id', 'expected_product_code', 'expected_revision'):
+        column = _vector(name, values[name], integer=True)
+        if not all(-1 <= v <= cp.UINT32_MAX for v in column):
+            raise ValueError(f'parameter {name} = {column} must be -1 (from the device '
+                             'file), 0 (not checked) or a u32')
+        columns.append(column)
+    return [tuple(row) for row in zip(*columns)]  # type: ignore[misc]
+
+
+def _extra_writes(values: dict[str, Any]) -> list[tuple[tuple[ObjectAddress, int], ...]]:
+    texts = values['extra_sdo_writes']
+    if not isinstance(texts, (list, tuple)) or len(texts) != 3 or \
+            not all(isinstance(t, str) for t in texts):
+        raise ValueError(f'parameter extra_sdo_writes = {texts!r} must be 3 strings')
+    return [tuple(parse_sdo_write(item) for item in text.split()) for text in texts]
 
 
 def _vector(name: str, value: Any, *, integer: bool = False) -> list:
@@ -247,8 +362,30 @@ def drive_configs_from_parameters(values: dict[str, Any]) -> list[DriveConfig]:
     gears = _vector('gear_ratio', values['gear_ratio'])
     directions = _vector('direction', values['direction'], integer=True)
     offsets = _vector('zero_offset', values['zero_offset'])
-    return [DriveConfig(n, cp.MotorUnits(c, g, d, z))
-            for n, c, g, d, z in zip(node_ids, counts, gears, directions, offsets)]
+    files = values['device_files']
+    if not isinstance(files, (list, tuple)) or len(files) != 3 or \
+            not all(isinstance(f, str) for f in files):
+        raise ValueError(f'parameter device_files = {files!r} must be 3 strings (a path or '
+                         'empty for the built-in simulated drive)')
+    identities = _identity_overrides(values)
+    extras = _extra_writes(values)
+    homing = _homing_settings(values)
+    return [DriveConfig(n, cp.MotorUnits(c, g, d, z), device_file=f, expected_identity=i,
+                        extra_writes=x, homing=h)
+            for n, c, g, d, z, f, i, x, h in zip(node_ids, counts, gears, directions,
+                                                 offsets, files, identities, extras, homing)]
+
+
+def _homing_settings(values: dict[str, Any]) -> list[HomingSettings]:
+    columns = {name: _vector(f'homing.{name}', values[f'homing.{name}'], integer=True)
+               for name in ('method', 'offset', 'speed_switch', 'speed_zero', 'acceleration')}
+    for name, column in columns.items():
+        low, high = {'method': (-128, 127), 'offset': (cp.INT32_MIN, cp.INT32_MAX)}.get(
+            name, (0, cp.UINT32_MAX))
+        if not all(low <= v <= high for v in column):
+            raise ValueError(f'parameter homing.{name} = {column} must be in [{low}, {high}]')
+    return [HomingSettings(*row) for row in zip(*(columns[n] for n in (
+        'method', 'offset', 'speed_switch', 'speed_zero', 'acceleration')))]
 
 
 def diagnostic_level_for_drive(drive: DriveSnapshot, *, heartbeat_age: float,
@@ -272,7 +409,11 @@ def diagnostic_level_for_drive(drive: DriveSnapshot, *, heartbeat_age: float,
     """
     errors: list[str] = []
     warnings: list[str] = []
-    if heartbeat_age > heartbeat_fault_timeout:
+    if drive.boot_state == 'error':
+        errors.append(f'not configured: {drive.boot_message}')
+    elif drive.boot_state in ('booting', 'waiting'):
+        warnings.append('booting (configuring over SDO)')
+    if heartbeat_age > heartbeat_fault_timeout and drive.boot_state == 'configured':
         errors.append(f'heartbeat lost for {heartbeat_age:.2f} s' if math.isfinite(heartbeat_age)
                       else 'no heartbeat')
     if drive.faulted:
@@ -294,7 +435,7 @@ def diagnostic_level_for_drive(drive: DriveSnapshot, *, heartbeat_age: float,
         warnings.append('halted')
     if errors:
         return DiagnosticStatus.ERROR, '; '.join(errors)
-    if heartbeat_age > heartbeat_timeout:
+    if heartbeat_age > heartbeat_timeout and drive.boot_state == 'configured':
         return DiagnosticStatus.STALE, (f'heartbeat {heartbeat_age:.2f} s old'
                                         if math.isfinite(heartbeat_age) else 'no heartbeat yet')
     if warnings:
@@ -349,6 +490,13 @@ class CanBridgeNode(Node):
             master_heartbeat_period=values['master_heartbeat_period_ms'] / 1000.0,
             following_error_fault=values['following_error_fault'],
             sync_priority=values['sync_thread_priority'],
+            pdo_layout=pdo_layout_from_parameters(values),
+            heartbeat_period_ms=values['heartbeat_period_ms'],
+            master_heartbeat_timeout_ms=values['master_heartbeat_timeout_ms'],
+            following_error_window=values['following_error_window'],
+            following_error_timeout_ms=values['following_error_timeout_ms'],
+            boot_timeout=values['boot_timeout'], sdo_timeout=values['sdo_timeout'],
+            sdo_attempts=values['sdo_attempts'],
             logger=self.get_logger(), **master_kwargs)
 
         self._last_bad_total = 0
@@ -370,7 +518,8 @@ class CanBridgeNode(Node):
         # threads: ServiceWorkerExecutor).
         services = ReentrantCallbackGroup()
         for name, handler in (('enable', self._on_enable), ('disable', self._on_disable),
-                              ('halt', self._on_halt), ('recover', self._on_recover)):
+                              ('halt', self._on_halt), ('recover', self._on_recover),
+                              ('home_drives', self._on_home_drives)):
             # Private (~/enable): the controller offers the user-facing enable/disable in
             # the same namespace.
             self.create_service(Trigger, f'~/{name}', handler, callback_group=services)
@@ -397,6 +546,13 @@ class CanBridgeNode(Node):
         """Validate a full parameter set; ValueError naming the first bad value."""
         motion_limits_from_parameters(values)
         drive_configs_from_parameters(values)
+        pdo_layout_from_parameters(values)
+        period = values['master_heartbeat_period_ms']
+        timeout = values['master_heartbeat_timeout_ms']
+        if timeout and timeout < 2 * period:
+            raise ValueError(f'parameter master_heartbeat_period_ms = {period} must be at most '
+                             f'half of master_heartbeat_timeout_ms = {timeout} (the drives\' '
+                             'consumer time), or the drives fault on one late heartbeat')
         names = list(values['joint_names'])
         if len(names) != 3 or sorted(names) != sorted(JOINT_NAMES):
             raise ValueError(f'parameter joint_names = {names} must be {list(JOINT_NAMES)} '
@@ -438,7 +594,8 @@ class CanBridgeNode(Node):
         """Index array mapping message order onto the configured joint names."""
         names = list(names)
         if len(names) != 3 or sorted(names) != sorted(self._joint_names):
-            raise ValueError(f'joint names {names} must be {self._joint_names} in any order')
+            raise ValueError(f'joint names {summarize_values(names)} must be '
+                             f'{self._joint_names} in any order')
         return np.array([names.index(n) for n in self._joint_names], dtype=np.intp)
 
     @staticmethod
@@ -475,10 +632,15 @@ class CanBridgeNode(Node):
             if not msg.points:
                 self.master.hold()
                 return
+            if len(msg.points) > MAX_TRAJECTORY_POINTS:
+                # Refused before any per-point work: the cost of a message is bounded.
+                raise ValueError(f'{len(msg.points)} points: at most '
+                                 f'{MAX_TRAJECTORY_POINTS} per trajectory')
             with_velocities = [len(p.velocities) for p in msg.points]
             if any(n not in (0, 3) for n in with_velocities) or len(set(with_velocities)) > 1:
                 raise ValueError('velocities must be given for every point (3 values) or '
-                                 f'for none, got lengths {with_velocities}')
+                                 'for none, got lengths '
+                                 f'{summarize_values(sorted(set(with_velocities)))}')
             for k, point in enumerate(msg.points):
                 if len(point.positions) != 3:
                     raise ValueError(f'point {k} has {len(point.positions)} positions, not 3')
@@ -533,6 +695,12 @@ class CanBridgeNode(Node):
                     ) -> Trigger.Response:
         return self._service('recover', self.master.recover, response)
 
+    def _on_home_drives(self, request: Trigger.Request, response: Trigger.Response
+                        ) -> Trigger.Response:
+        timeout = float(self._values['homing_timeout'])
+        return self._service('home_drives', lambda _: self.master.home_drives(timeout),
+                             response)
+
     # ================================================================== publishing
     def _publish_loop(self) -> None:
         """Publish joint_states and joint_setpoints after every SYNC cycle."""
@@ -579,7 +747,7 @@ class CanBridgeNode(Node):
             (d.nmt_state, d.cia402_state, d.emcy_active,
              d.last_emcy.error_code if d.last_emcy is not None else None,
              None if d.statusword is None else bool(d.statusword & (1 << 13)),
-             d.dropped_out)
+             d.dropped_out, d.boot_state)
             for d in self.master.drive_snapshots()
         )
 
@@ -613,6 +781,11 @@ class CanBridgeNode(Node):
             ('heartbeat age (s)', f'{drive.heartbeat_age:.3f}' if math.isfinite(
                 drive.heartbeat_age) else 'never'),
             ('boot-ups seen', str(drive.boot_count)),
+            ('boot', drive.boot_state),
+            ('boot message', drive.boot_message or '-'),
+            ('boot SDO transfers', str(drive.boot_transfers)),
+            ('boot time (s)', f'{drive.boot_duration:.3f}' if math.isfinite(drive.boot_duration)
+             else '-'),
             ('position (rad)', f'{drive.position:.6f}'),
             ('velocity (rad/s)', f'{drive.velocity:.6f}'),
             ('torque (per mille)', str(torque) if torque is not None else '-'),

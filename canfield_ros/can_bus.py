@@ -27,6 +27,7 @@ from typing import Any
 import can
 
 from can.interfaces.udp_multicast import UdpMulticastBus
+from can.interfaces.udp_multicast.utils import unpack_message
 
 from canfield_ros.canopen_protocol import classify_cob_id
 
@@ -77,12 +78,19 @@ class OwnFrameFilteringUdpMulticastBus(UdpMulticastBus):
     Every frame sent is tagged with a per-instance string in ``Message.channel``
     (``canfield:<pid>:<random>``); frames received with that tag are dropped. Received
     frames from other buses keep the sender's tag in ``channel``.
+
+    Anything else on the multicast group is not a receive error: a datagram that is not a
+    python-can frame is counted in :attr:`undecodable_datagrams`, a CAN FD frame in
+    :attr:`fd_frames`, and both are dropped (python-can raises on the first, which made
+    every garbage datagram look like a failing bus).
     """
 
     def __init__(self, channel: str, port: int = UDP_MULTICAST_PORT, **kwargs: Any) -> None:
         super().__init__(channel=channel, port=port, **kwargs)
         self.own_tag = f'canfield:{os.getpid()}:{uuid.uuid4().hex[:12]}'
         self._send_lock = threading.Lock()
+        self.undecodable_datagrams = 0
+        self.fd_frames = 0
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Send ``msg`` tagged as this bus's own (``msg`` itself is left unchanged)."""
@@ -95,11 +103,50 @@ class OwnFrameFilteringUdpMulticastBus(UdpMulticastBus):
                 msg.channel = original_channel
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        msg, filtered = super()._recv_internal(timeout)
-        if msg is not None and msg.channel == self.own_tag:
-            # BusABC.recv() keeps waiting for the rest of the timeout.
+        # BusABC.recv() keeps waiting for the rest of the timeout after (None, False).
+        result = self._multicast.recv(timeout)
+        if not result:
             return None, False
-        return msg, filtered
+        data, _, timestamp = result
+        try:
+            msg = unpack_message(data, replace={'timestamp': timestamp}, check=True)
+        except Exception:  # noqa: BLE001 - msgpack and python-can raise many kinds
+            self.undecodable_datagrams += 1
+            return None, False
+        if msg.is_fd:
+            self.fd_frames += 1
+            return None, False
+        if msg.channel == self.own_tag:
+            return None, False
+        return msg, False
+
+    def dropped_datagrams(self) -> int | None:
+        """Datagrams the kernel dropped on this bus's socket (receive buffer full), from
+        the ``drops`` column of /proc/net/udp and udp6; None where it cannot be read."""
+        return udp_socket_drops(self._multicast.fileno())
+
+
+def udp_socket_drops(fileno: int) -> int | None:
+    """The kernel's drop counter of the UDP socket ``fileno`` (Linux), or None."""
+    try:
+        inode = str(os.fstat(fileno).st_ino)
+    except OSError:
+        return None
+    for table in ('/proc/net/udp', '/proc/net/udp6'):
+        try:
+            with open(table, encoding='ascii') as handle:
+                lines = handle.readlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            fields = line.split()
+            # sl local rem st tx:rx tr:tm retrnsmt uid timeout inode ref pointer drops
+            if len(fields) >= 13 and fields[9] == inode:
+                try:
+                    return int(fields[12])
+                except ValueError:
+                    return None
+    return None
 
 
 def open_bus(interface: str, channel: str, bitrate: int | None = None, *,
@@ -258,21 +305,42 @@ class FrameDispatcher:
         self.stop()
 
     # -- statistics ----------------------------------------------------------------------
-    def counts(self) -> dict[str, int]:
-        """Snapshot of frame counts.
+    def counts(self, include_bus: bool = True) -> dict[str, int]:
+        """Snapshot of frame counts (``include_bus=False``: without the bus's own counters,
+        which read /proc; for the SYNC thread).
 
         Keys: the :class:`~canfield_ros.canopen_protocol.FrameKind` value of every standard
         data frame received (e.g. ``'tpdo1'``, ``'unknown'``); ``'unhandled'`` (frames with
         no handler for their COB-ID, passed to the fallbacks); ``'extended'``, ``'remote'``,
-        ``'error_frame'`` (ignored frames); ``'handler_error'``; ``'bus_error'``.
+        ``'error_frame'``, ``'fd_frame'`` (ignored frames); ``'handler_error'``;
+        ``'bus_error'``; and what the bus itself dropped: ``'undecodable_datagram'`` and
+        ``'fd_frame'`` (udp_multicast), ``'rx_overflow'`` (datagrams the kernel dropped
+        for a full receive buffer, udp_multicast on Linux).
         """
         with self._lock:
-            return dict(self._counts)
+            counts = dict(self._counts)
+        if not include_bus:
+            return counts
+        bus = self.bus
+        undecodable = getattr(bus, 'undecodable_datagrams', 0)
+        if undecodable:
+            counts['undecodable_datagram'] = undecodable
+        fd_frames = getattr(bus, 'fd_frames', 0)
+        if fd_frames:
+            counts['fd_frame'] = counts.get('fd_frame', 0) + fd_frames
+        drops = getattr(bus, 'dropped_datagrams', None)
+        dropped = drops() if callable(drops) else None
+        if dropped:
+            counts['rx_overflow'] = dropped
+        return counts
 
     # -- receive thread ------------------------------------------------------------------
     def _dispatch(self, msg: can.Message) -> None:
         if msg.is_error_frame:
             self._count('error_frame')
+            return
+        if msg.is_fd:
+            self._count('fd_frame')
             return
         if msg.is_extended_id:
             self._count('extended')

@@ -379,9 +379,14 @@ def encode_heartbeat(state: NmtState | int) -> bytes:
 def decode_heartbeat(data: bytes | bytearray | memoryview) -> NmtState:
     """Decode a heartbeat frame (1 byte).
 
-    Bit 7 (the node-guarding toggle bit, which shares this COB-ID) is ignored.
+    Bit 7 is reserved (0) in a heartbeat and in a boot-up frame; it is set only by the
+    node-guarding toggle, which answers a remote request the bridge never sends. A byte
+    with it set (e.g. 0x80) is refused, so that it can never be taken for a boot-up.
     """
     raw = _checked_length('heartbeat', data, 1)
+    if raw[0] & 0x80:
+        raise ProtocolError(f'heartbeat byte 0x{raw[0]:02X} has bit 7 set (node-guarding '
+                            'toggle): not a heartbeat or boot-up')
     try:
         return NmtState(raw[0] & 0x7F)
     except ValueError:

@@ -39,7 +39,7 @@ __all__ = [
     'write_eds', 'format_address', 'parse_address', 'parse_sdo_write',
     'describe_sdo_abort', 'interpolation_time_period', 'variable',
     'DEVICE_PROFILE_CIA402', 'SIMULATED_DRIVE_IDENTITY', 'HOMING_METHODS',
-    'MODE_PROFILE_POSITION', 'MODE_HOMING',
+    'MODE_PROFILE_POSITION', 'MODE_HOMING', 'HomingSettings', 'homing_plan', 'mode_writes',
 ]
 
 #: The built-in description of the simulated drive (what ``drive_sim --write-eds`` writes).
@@ -669,6 +669,59 @@ def boot_plan(od: cod.ObjectDictionary, node_id: int, settings: BootSettings,
     verify.append(_read(od, 0x6061, 0, 'mode of operation display',
                         cp.MODE_CYCLIC_SYNCHRONOUS_POSITION))
     return BootPlan(tuple(checks), tuple(writes), tuple(verify), tuple(rpdos), tuple(tpdos))
+
+
+@dataclass(frozen=True)
+class HomingSettings:
+    """CiA 402 homing of a drive with an incremental encoder (written before homing).
+
+    Attributes
+    ----------
+    method : int
+        0x6098 (e.g. 35 or 37: the current position is home; 19: home switch). 0 means
+        the drive has an absolute encoder and is never homed.
+    offset : int
+        0x607C home offset: position actual at the home position, counts.
+    speed_switch, speed_zero : int
+        0x6099 sub 1 and 2: speeds during the search for the switch and for zero,
+        counts/s.
+    acceleration : int
+        0x609A, counts/s².
+    """
+
+    method: int = 0
+    offset: int = 0
+    speed_switch: int = 0
+    speed_zero: int = 0
+    acceleration: int = 0
+
+    @property
+    def needed(self) -> bool:
+        return self.method != 0
+
+
+def homing_plan(od: cod.ObjectDictionary, homing: HomingSettings) -> tuple[SdoWrite, ...]:
+    """The SDO writes that prepare a homing run: method, offset, speeds, acceleration,
+    then mode of operation 0x6060 = 6 (homing), all checked against ``od``.
+
+    Raises
+    ------
+    DeviceFileError
+        An object is missing, not writable, or the value is out of its range.
+    """
+    return (
+        _write(od, 0x6098, 0, homing.method, f'homing method {homing.method}'),
+        _write(od, 0x607C, 0, homing.offset, 'home offset (counts)'),
+        _write(od, 0x6099, 1, homing.speed_switch, 'homing speed, search for switch'),
+        _write(od, 0x6099, 2, homing.speed_zero, 'homing speed, search for zero'),
+        _write(od, 0x609A, 0, homing.acceleration, 'homing acceleration'),
+        _write(od, 0x6060, 0, MODE_HOMING, 'mode of operation: homing'))
+
+
+def mode_writes(od: cod.ObjectDictionary, mode: int) -> tuple[SdoWrite, SdoRead]:
+    """Write 0x6060 = ``mode`` and the read of 0x6061 that confirms it."""
+    return (_write(od, 0x6060, 0, mode, f'mode of operation {mode}'),
+            _read(od, 0x6061, 0, 'mode of operation display', mode))
 
 
 def _variables(od: cod.ObjectDictionary) -> Iterable[cod.ODVariable]:

@@ -18,3 +18,14 @@
     auto_enable: false              # enable the drives at start-up (read-only)
     state_change_timeout: 2.0       # longest wait of enable/disable/halt/recover [s]
     diagnostics_period: 0.1         # /diagnostics period [s] (read-only)
+    homing_timeout: 30.0            # longest run of the home_drives service [s]
+    # Boot over SDO (read-only): NMT reset, boot-up, checks, configuration, read-back.
+    boot_timeout: 1.0               # longest wait for a boot-up frame [s]
+    sdo_timeout: 0.3                # response time-out of one SDO request [s]
+    sdo_attempts: 3                 # attempts per SDO request
+    # PDO layout written to every drive (read-only): one string per PDO, objects in frame
+    # order. 7 frames per SYNC with three drives: SYNC + 3 RPDO1 + 3 TPDO1.
+    pdo:
+      rpdo: ["0x6040 0x607A"]                 # RPDO1: controlword + target position (6 bytes)
+      tpdo: ["0x6041 0x6064 0x6077"]          # TPDO1: statusword + position + torque (8 bytes)
+      # velocity actual is optional: tpdo: ["0x6041 0x6064 0x6077", "0x606C"]

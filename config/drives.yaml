@@ -18,3 +18,18 @@
                                           # Python master stalled by a loaded machine is not taken for dead
     following_error_window: 0.1           # drives' following error window, 0x6065 [rad]
     following_error_timeout_ms: 100       # drives' following error time-out, 0x6066 [ms]
+    # The bridge writes the four values above into every drive at boot, over SDO (see the
+    # README, "Connecting real drives").
+    device_files: ["", "", ""]            # EDS or DCF of each drive; "" = built-in simulated drive
+    expected_vendor_id: [-1, -1, -1]      # 0x1018 sub 1 checked at boot: -1 = from the file, 0 = not checked
+    expected_product_code: [-1, -1, -1]   # 0x1018 sub 2, likewise
+    expected_revision: [-1, -1, -1]       # 0x1018 sub 3, likewise
+    extra_sdo_writes: ["", "", ""]        # vendor writes after the bridge's own, e.g. "0x2000:0=1500 0x2001=200"
+    # CiA 402 homing (service can_bridge/home_drives) for incremental encoders; method 0 =
+    # absolute encoder: never homed, zero_offset alone places θ.
+    homing:
+      method: [0, 0, 0]                   # 0x6098: 35/37 current position is home, 19 home switch
+      offset: [0, 0, 0]                   # 0x607C: position actual at home [counts]
+      speed_switch: [0, 0, 0]             # 0x6099:1 [counts/s]
+      speed_zero: [0, 0, 0]               # 0x6099:2 [counts/s]
+      acceleration: [0, 0, 0]             # 0x609A [counts/s²]

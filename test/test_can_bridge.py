@@ -474,6 +474,7 @@ def test_a_waiting_service_holds_up_neither_diagnostics_nor_commands(make_harnes
 
     h = make_harness(overrides={'state_change_timeout': 1.5}, as_main=True)
     h.wait_for(lambda: h.level('motor1') is not None, 5.0, 'first diagnostics')
+    assert h.bridge.master.wait_for_boot(5.0), 'the drives boot'
     h.sim.drive(2).power_loss()
     with h.lock:
         before = len(h.diagnostic_history)
@@ -561,13 +562,15 @@ def test_bad_can_input_is_counted_and_moves_nothing(harness):
     bad = [
         (0x7FF, b'\x01'), (0x050, b''), (0x7F0, b'\x00' * 8),        # unknown ids
         (0x181, b'\x37\x12\x00\x00'),                                  # TPDO1 with DLC 4
-        (0x282, b'\x00' * 8),                                          # TPDO2 with DLC 8
+        (0x182, b'\x00' * 6),                                          # TPDO1 with DLC 6
+        (0x282, b'\x00' * 8),                                          # TPDO2: not mapped
         (0x083, b'\x11\x86\x00'),                                      # EMCY with DLC 3
         (0x581, b'\x43\x00\x10'),                                      # SDO with DLC 3
         (0x185, b'\x37\x12\x00\x00\x00\x00'),                          # TPDO1 of node 5
         (0x70A, b'\x05'), (0x08C, b'\x00' * 8),                        # other nodes
         (0x702, b'\x05\x05'), (0x703, b'\x33'),                        # bad heartbeats
-        (0x183, b'\x01\x00\x00\x00\x00\x00'),                          # statusword 0x0001
+        (0x701, b'\x80'),                          # bit 7 set: not a boot-up (was one)
+        (0x183, b'\x01\x00' + b'\x00' * 6),                              # statusword 0x0001
         (0x77F, b'\x05'),                                              # claims the master
     ]
     for cob_id, data in bad * 3:
@@ -586,7 +589,7 @@ def test_bad_can_input_is_counted_and_moves_nothing(harness):
     assert count('wrong_length') >= 6
     assert count('malformed_emcy') >= 3
     assert count('malformed_sdo') >= 3
-    assert count('malformed_heartbeat') >= 6
+    assert count('malformed_heartbeat') >= 9
     assert count('invalid_statusword') >= 3
     assert count('master_conflict') >= 3
     assert count('extended_id') >= 1

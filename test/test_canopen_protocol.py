@@ -137,10 +137,14 @@ def test_heartbeat_bytes():
     assert cp.encode_heartbeat(cp.NmtState.OPERATIONAL) == b'\x05'
     assert cp.encode_heartbeat(cp.NmtState.PRE_OPERATIONAL) == b'\x7f'
     assert cp.decode_heartbeat(b'\x05') is cp.NmtState.OPERATIONAL
-    assert cp.decode_heartbeat(b'\x85') is cp.NmtState.OPERATIONAL  # guarding toggle bit
+    assert cp.decode_heartbeat(b'\x00') is cp.NmtState.BOOTUP
     for bad in (b'', b'\x05\x00', b'\x06'):
         with pytest.raises(cp.ProtocolError):
             cp.decode_heartbeat(bad)
+    # Bit 7 (node-guarding toggle) is never part of a heartbeat: 0x80 is not a boot-up.
+    for toggled in (b'\x80', b'\x85', b'\xff'):
+        with pytest.raises(cp.ProtocolError, match='bit 7'):
+            cp.decode_heartbeat(toggled)
 
 
 # ------------------------------------------------------------------------------ EMCY
