@@ -938,8 +938,8 @@ def main(args: list[str] | None = None) -> None:
         return
     try:
         run_node(DriveSimulatorNode, args)
-    except DriveSimulatorStartError as error:
-        sys.exit(f'drive_sim: error: {error}')
+    except DriveSimulatorStartError:
+        sys.exit(1)   # the node logged the reason (FATAL); no traceback
 
 if __name__ == '__main__':
     main()
