@@ -573,6 +573,8 @@ class DriveSimulatorNode(Node):
                 logger=self.get_logger())
             self._applied_blockage: list[tuple[int, float]] = [(_FAULT_NONE, math.nan)] * count
             self._applied_power_off = [False] * count
+            self._applied_sdo: list[tuple[str, int, str]] = [('', cp.SDO_ABORT_STORE, '')] * count
+            self._applied_identity: list[tuple[int, int]] = [(-1, -1)] * count
             self.add_on_set_parameters_callback(self._validate_parameters)
             self.add_post_set_parameters_callback(self._apply_parameters)
             self.simulator.start()
@@ -822,8 +824,14 @@ class DriveSimulatorNode(Node):
             codes = list(self._param('fault.sdo_abort_code'))
             silent = list(self._param('fault.sdo_silent_object'))
             for i in range(self._count):
+                wanted_sdo = (objects[i], int(codes[i]), silent[i])
+                if wanted_sdo == self._applied_sdo[i]:
+                    continue
+                self._applied_sdo[i] = wanted_sdo
                 drive = self.simulator.drive(i + 1)
                 drive.clear_sdo_faults()
+                if not objects[i] and not silent[i]:
+                    logger.info(f'motor {i + 1}: SDO faults cleared')
                 if objects[i]:
                     address = dd.parse_address(objects[i])
                     sub = address.subindex if ':' in objects[i] else None
@@ -842,8 +850,13 @@ class DriveSimulatorNode(Node):
             vendors = list(self._param('fault.identity_vendor_id'))
             products = list(self._param('fault.identity_product_code'))
             for i in range(self._count):
+                if (vendors[i], products[i]) == self._applied_identity[i]:
+                    continue
+                self._applied_identity[i] = (vendors[i], products[i])
                 drive = self.simulator.drive(i + 1)
                 drive.clear_identity_override()
+                if vendors[i] < 0 and products[i] < 0:
+                    logger.info(f'motor {i + 1}: identity of the device file')
                 if vendors[i] >= 0 or products[i] >= 0:
                     drive.override_identity(
                         vendor_id=vendors[i] if vendors[i] >= 0 else None,

@@ -458,6 +458,76 @@ def test_node_fault_parameters_and_services(ros_context, ros_executor, spin_unti
         master.close()
 
 
+def test_node_sdo_and_identity_fault_parameters(ros_context, ros_executor, spin_until):
+    from rclpy.parameter import Parameter
+
+    from canfield_ros.drive_sim import DriveSimulatorNode
+
+    channel = unique_channel()
+    master = TestMaster(open_bus('virtual', channel))
+    node = DriveSimulatorNode(context=ros_context, parameter_overrides=[
+        Parameter('can_channel', value=channel), Parameter('publish_ground_truth', value=False),
+        Parameter('incremental_encoder', value=[False, True, False]),
+        Parameter('home_switch_angles', value=[1.0, math.nan, 3.0])])
+    ros_executor.add_node(node)
+    try:
+        sim = node.simulator
+        assert sim.drive(2).object_value(0x6064) == 0            # incremental: 0 at power-up
+        assert sim.drive(1).object_value(0x6064) == UNITS.counts_from_angle(2.0)
+        assert [sim.drive(m).object_value(0x2002) for m in (1, 2, 3)] == \
+            [1_000_000, 0, 3_000_000]                             # µrad; NaN: the file's
+
+        def set_(name, value):
+            return node.set_parameters([Parameter(name, value=value)])[0]
+
+        assert set_('fault.sdo_abort_object', ['', '0x6060', '0x1018:2']).successful
+        reply = master.sdo(2, cp.encode_sdo_upload_request(0x6060, 0))
+        assert reply.kind is cp.SdoKind.ABORT and reply.abort_code == 0x0800_0020
+        assert master.sdo(3, cp.encode_sdo_upload_request(0x1018, 2)).kind is cp.SdoKind.ABORT
+        assert master.sdo(3, cp.encode_sdo_upload_request(0x1018, 1)).kind is \
+            cp.SdoKind.UPLOAD_RESPONSE
+        assert set_('fault.sdo_abort_code', [1, 0x0606_0000, 1]).successful
+        assert master.sdo(2, cp.encode_sdo_upload_request(0x6060, 0)).abort_code == 0x0606_0000
+        assert set_('fault.sdo_abort_object', ['', '', '']).successful
+        assert master.sdo(2, cp.encode_sdo_upload_request(0x6060, 0)).data == b'\x01'
+
+        assert set_('fault.sdo_silent_object', ['*', '0x1017', '']).successful
+        before = len(master.of(0x581)), len(master.of(0x582))
+        master.send(0x601, cp.encode_sdo_upload_request(0x1000, 0))
+        master.send(0x602, cp.encode_sdo_upload_request(0x1017, 0))
+        time.sleep(0.2)
+        assert (len(master.of(0x581)), len(master.of(0x582))) == before
+        assert master.sdo(2, cp.encode_sdo_upload_request(0x1000, 0)).kind is \
+            cp.SdoKind.UPLOAD_RESPONSE
+        assert set_('fault.sdo_silent_object', ['', '', '']).successful
+        assert master.sdo(1, cp.encode_sdo_upload_request(0x1000, 0)).kind is \
+            cp.SdoKind.UPLOAD_RESPONSE
+
+        assert set_('fault.identity_product_code', [-1, -1, 0x1234]).successful
+        assert master.sdo(3, cp.encode_sdo_upload_request(0x1018, 2)).data == \
+            (0x1234).to_bytes(4, 'little')
+        assert set_('fault.identity_vendor_id', [7, -1, -1]).successful
+        assert master.sdo(1, cp.encode_sdo_upload_request(0x1018, 1)).data == \
+            (7).to_bytes(4, 'little')
+        assert set_('fault.identity_product_code', [-1, -1, -1]).successful
+        assert master.sdo(3, cp.encode_sdo_upload_request(0x1018, 2)).data == \
+            dd.SIMULATED_DRIVE_IDENTITY.product_code.to_bytes(4, 'little')
+
+        for name, value, reason in (
+                ('fault.sdo_abort_object', ['', 'x', ''], 'is not of the form'),
+                ('fault.sdo_abort_object', ['*', '', ''], 'is not of the form'),
+                ('fault.sdo_silent_object', ['', '0x10000', ''], 'is not of the form'),
+                ('fault.sdo_abort_code', [0, 1, 1], 'abort code'),
+                ('fault.identity_product_code', [-2, -1, -1], '-1'),
+                ('fault.identity_vendor_id', [-1, -1], '3 entries')):
+            result = set_(name, value)
+            assert not result.successful and reason in result.reason, (name, result.reason)
+        assert not set_('device_files', ['a.eds', '', '']).successful   # read-only
+    finally:
+        node.destroy_node()
+        master.close()
+
+
 # ------------------------------------------------------------------------------ processes
 @pytest.mark.netns
 def test_drive_sim_executable_over_udp_multicast(tmp_path):
