@@ -37,14 +37,23 @@ Services (std_srvs/Trigger, private to the node, e.g. ``/canfield/can_bridge/ena
 since the controller's user-facing ``enable`` lives in the same namespace; the answer
 says what happened, ``success`` false with the reason on a time-out or fault):
 
-- ``enable``: NMT start where needed, walk every drive to OPERATION ENABLED, clear a
-  halt; each setpoint starts at the measured position. Drives in FAULT are left alone
-  (the answer says so; the others are enabled).
+- ``enable``: walk every drive to OPERATION ENABLED, clear a halt; each setpoint starts
+  at the measured position. Waits for boots under way; refused unless all three drives
+  are configured (the answer names each boot error). Drives in FAULT are left alone (the
+  answer says so; the others are enabled).
 - ``disable``: disable voltage on every drive (SWITCH ON DISABLED).
 - ``halt``: controlword bit 8 on every drive in the same SYNC cycle; the setpoint brakes
   to rest and holds; commands are refused until ``enable``.
-- ``recover``: fault reset (0→1 edge of bit 7) of faulted drives, re-enable every drive
-  from its measured position.
+- ``recover``: boot again every drive whose boot failed, fault reset (0→1 edge of bit 7)
+  of faulted drives, re-enable every drive from its measured position.
+- ``home_drives``: CiA 402 homing of the drives with a ``homing.method`` (incremental
+  encoders), then back to CSP from the measured position; refused while the joint moves.
+
+Boot: at start-up and whenever a drive sends a boot-up frame, the bridge configures it
+over SDO from its EDS/DCF (``device_files``) and only then starts it (see
+:mod:`canfield_ros.drive_boot` and :func:`canfield_ros.drive_description.boot_plan`).
+A failed boot makes that drive ERROR in ``/diagnostics`` (key ``boot``, the reason in the
+message).
 
 On shutdown (``destroy_node``, SIGINT) the bridge halts, then disables the drives, then
 stops SYNC and its heartbeat, the receive thread and the bus.
@@ -57,8 +66,13 @@ limits of config/geometry.yaml; read-only ones cannot change at run time):
   ``sync_thread_priority`` (0 = normal scheduling, 1..99 = SCHED_FIFO for the SYNC
   thread; refused by the OS, the bridge warns and runs normally), ``master_node_id``;
 - drives (config/drives.yaml), read-only: ``node_ids``, ``joint_names``,
-  ``counts_per_rev``, ``gear_ratio``, ``direction``, ``zero_offset``; live:
+  ``counts_per_rev``, ``gear_ratio``, ``direction``, ``zero_offset``, ``device_files``,
+  ``expected_vendor_id``, ``expected_product_code``, ``expected_revision``,
+  ``extra_sdo_writes``, ``heartbeat_period_ms``, ``master_heartbeat_timeout_ms``,
+  ``following_error_window``, ``following_error_timeout_ms``, ``homing.*``; live:
   ``rated_torque`` (N·m per motor), ``master_heartbeat_period_ms``;
+- boot and PDO layout, read-only: ``boot_timeout``, ``sdo_timeout``, ``sdo_attempts``,
+  ``pdo.rpdo``, ``pdo.tpdo``; live: ``homing_timeout``;
 - limits, live: ``motor_limits.lower``, ``motor_limits.upper`` (rad), ``max_velocity``
   (rad/s), ``max_acceleration`` (rad/s²), all per motor;
 - diagnostics, live: ``heartbeat_timeout`` (s, STALE), ``heartbeat_fault_timeout`` (s,
