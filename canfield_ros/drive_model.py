@@ -316,6 +316,17 @@ class SimulatedDrive:
     home_switch_angle : float or None
         θ above which the home switch of homing method 19 is active, rad; the factory
         default of vendor object 0x2002 (µrad). None: the dictionary's default.
+
+    Attributes
+    ----------
+    object_dictionary : canopen.objectdictionary.ObjectDictionary
+        The dictionary the drive was built from (types, access, limits, defaults).
+    state : Cia402State
+        CiA 402 state.
+    nmt_state : NmtState
+        NMT state.
+    rx_errors : int
+        Malformed or unprocessable frames addressed to this drive.
     """
 
     def __init__(self, node_id: int, units: MotorUnits,
@@ -469,13 +480,17 @@ class SimulatedDrive:
         if not code:
             var = self._vars[(index, subindex)]
             if _is_number(var):
-                if not isinstance(value, int) or isinstance(value, bool):
+                if not isinstance(value, (int, float)) or isinstance(value, bool):
                     code = cp.SDO_ABORT_LENGTH_MISMATCH
                 else:
                     try:
                         _encode(var, value)
                     except struct.error:
                         code = cp.SDO_ABORT_VALUE_RANGE
+            elif not isinstance(value, (str, bytes)):
+                code = cp.SDO_ABORT_LENGTH_MISMATCH
+            elif len(_encode(var, value)) > MAX_STRING_BYTES:
+                code = cp.SDO_ABORT_LENGTH_TOO_HIGH
             if not code:
                 code = self._write_object(index, subindex, value)
         if code:

@@ -595,3 +595,29 @@ def test_write_eds_to_an_unwritable_path_fails_clearly(tmp_path):
     assert exit_info.value.code not in (0, None)
     assert 'cannot write the EDS' in str(exit_info.value.code)
     assert str(target) in str(exit_info.value.code)
+
+
+def test_simulator_starts_from_a_given_device_file(tmp_path):
+    """device_files: each drive is built from its file, read as the bridge reads it."""
+    from canfield_ros.drive_sim import DriveSimulatorConfig
+
+    text = dd.BUILTIN_EDS.read_text()
+    text = text.replace('[1017]\nParameterName=Producer heartbeat time\nObjectType=0x7\n'
+                        'DataType=0x0006\nAccessType=rw\nDefaultValue=0x00',
+                        '[1017]\nParameterName=Producer heartbeat time\nObjectType=0x7\n'
+                        'DataType=0x0006\nAccessType=rw\nDefaultValue=50')
+    text = text.replace('[1018sub2]\nParameterName=Product code\nObjectType=0x7\n'
+                        'DataType=0x0007\nAccessType=ro\nDefaultValue=0x402',
+                        '[1018sub2]\nParameterName=Product code\nObjectType=0x7\n'
+                        'DataType=0x0007\nAccessType=ro\nDefaultValue=0x777')
+    path = tmp_path / 'other.eds'
+    path.write_text(text)
+    config = DriveSimulatorConfig(device_files=(str(path), '', ''))
+    first, second, _third = config.make_drives(0.0)
+    assert first.object_value(0x1017) == 50 and second.object_value(0x1017) == 0
+    assert SdoClient(first).read_int(0x1018, 2) == 0x777
+    assert SdoClient(second).read_int(0x1018, 2) == dd.SIMULATED_DRIVE_IDENTITY.product_code
+    assert [f.cob_id for f in first.poll(0.05)] == [0x701]     # its own heartbeat default
+    assert first.object_value(0x1800, 1) == 0x181 and second.object_value(0x1800, 1) == 0x182
+    with pytest.raises(dd.DeviceFileError, match='not an EDS or DCF'):
+        DriveSimulatorConfig(device_files=('', str(tmp_path / 'x.txt'), '')).make_drives(0.0)
