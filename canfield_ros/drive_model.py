@@ -109,7 +109,6 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -421,7 +420,6 @@ class SimulatedDrive:
         self._previous_controlword = 0
         self._following_error_since: float | None = None
         self._following_error_flag = False
-        self._limit_active = False
         # Homing state: None, 'search' or 'stop'.
         self._homing: str | None = None
         self._homing_direction = 1.0
@@ -1586,7 +1584,6 @@ class SimulatedDrive:
             statusword = cp.statusword_for_state(
                 self.state, target_reached=at_rest, drive_follows_target=False,
                 following_error=self._following_error_flag)
-        self._limit_active = internal_limit
         self._set(0x6041, 0, statusword)
 
     def _take_outbox(self) -> list[Frame]:

@@ -7,7 +7,7 @@ import pytest
 from canfield_ros import canopen_protocol as cp
 from canfield_ros import drive_description as dd
 from canfield_ros.canopen_protocol import Cia402State as S
-from test_drive_sim_od import NODE, UNITS, Cycle, SdoClient, booted
+from test_drive_sim_od import UNITS, Cycle, SdoClient, booted
 
 HOMING_BIT = 0x10
 SW_HOMING_ATTAINED = 1 << 12
