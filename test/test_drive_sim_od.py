@@ -621,3 +621,30 @@ def test_simulator_starts_from_a_given_device_file(tmp_path):
     assert first.object_value(0x1800, 1) == 0x181 and second.object_value(0x1800, 1) == 0x182
     with pytest.raises(dd.DeviceFileError, match='not an EDS or DCF'):
         DriveSimulatorConfig(device_files=('', str(tmp_path / 'x.txt'), '')).make_drives(0.0)
+
+
+def test_consumer_heartbeat_entries():
+    """0x1016 with two entries (a dictionary with sub 2): each node monitored on its own;
+    two entries for one node are refused (0x06040043)."""
+    od = dd.simulated_drive_object_dictionary(NODE)
+    entry = cod.ODVariable('Consumer heartbeat time 2', 0x1016, 2)
+    entry.data_type, entry.access_type, entry.default = dt.UNSIGNED32, 'rw', 0
+    od[0x1016].add_member(entry)
+    od[0x1016][0].default = 2
+    drive = SimulatedDrive(NODE, UNITS, od=od)
+    client = SdoClient(drive)
+    client.download(0x1016, 1, u32(MASTER << 16 | 100))
+    assert abort_code(client.exchange(cp.encode_sdo_download_request(
+        0x1016, 2, u32(MASTER << 16 | 200)))) == cp.SDO_ABORT_PARAMETER_INCOMPATIBLE
+    client.download(0x1016, 2, u32(0x40 << 16 | 200))
+    assert drive.listens_to(0x700 + MASTER) and drive.listens_to(0x740)
+    drive.on_frame(0x700 + MASTER, b'\x05', 0.0)
+    drive.on_frame(0x740, b'\x05', 0.0)
+    for k in range(1, 16):                      # node 127 keeps going, 0x40 stops
+        drive.on_frame(0x700 + MASTER, b'\x05', k * 0.01)
+    frames = drive.poll(0.16)
+    assert frames == [] and drive.state is S.SWITCH_ON_DISABLED
+    frames = drive.poll(0.21)
+    assert [cp.decode_emcy(d).error_code for c, d in frames if c == 0x80 + NODE] == \
+        [cp.EMCY_HEARTBEAT_ERROR]
+    assert drive.state is S.FAULT
