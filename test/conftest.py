@@ -24,27 +24,24 @@ from typing import Callable, Iterator
 
 import pytest
 
-try:
-    from hypothesis import HealthCheck, settings
-except ImportError:  # hypothesis is in requirements.txt; tolerate its absence elsewhere
-    settings = None
+# hypothesis is in requirements.txt: without it the environment is broken (a failure).
+from hypothesis import HealthCheck, settings
 
 #: Markers whose tests need the private network namespace.
 NETNS_MARKERS = ('ros', 'netns')
 #: Fixtures that imply the ``ros`` marker.
 ROS_FIXTURES = ('ros_context', 'ros_executor')
 
-if settings is not None:
-    # Seeded and without per-example deadlines: property tests must give the same verdict
-    # on every run and not depend on how busy a 2-core CI machine is.
-    settings.register_profile(
-        'canfield',
-        derandomize=True,
-        deadline=None,
-        print_blob=True,
-        suppress_health_check=[HealthCheck.too_slow],
-    )
-    settings.load_profile(os.environ.get('CANFIELD_HYPOTHESIS_PROFILE', 'canfield'))
+# Seeded and without per-example deadlines: property tests must give the same verdict on
+# every run and not depend on how busy a 2-core CI machine is.
+settings.register_profile(
+    'canfield',
+    derandomize=True,
+    deadline=None,
+    print_blob=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+settings.load_profile(os.environ.get('CANFIELD_HYPOTHESIS_PROFILE', 'canfield'))
 
 
 def interface_names() -> set[str]:

@@ -14,9 +14,7 @@ import time
 import numpy as np
 import pytest
 
-pytest.importorskip("rclpy")
-
-import rclpy  # noqa: E402
+import rclpy  # noqa: E402  (a dependency: missing, the environment is broken, a failure)
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue  # noqa: E402
 from geometry_msgs.msg import PoseStamped, Vector3Stamped  # noqa: E402
 from rclpy.node import Node  # noqa: E402

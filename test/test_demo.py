@@ -11,7 +11,14 @@ from pathlib import Path
 import pytest
 
 EXECUTABLE = shutil.which("canfield-demo", path=str(Path(sys.executable).parent))
-pytestmark = pytest.mark.skipif(EXECUTABLE is None, reason="canfield-demo is not installed")
+
+
+@pytest.fixture(autouse=True)
+def installed():
+    """The console script is part of the package: missing, the install is broken (a
+    failure, not a skip that reads as "passed")."""
+    assert EXECUTABLE is not None, (f"canfield-demo is not installed beside {sys.executable}: "
+                                    "pip install -e . (scripts/setup_env.sh)")
 
 
 def test_paper_study_writes_figures_and_report(tmp_path):
@@ -33,12 +40,13 @@ def test_paper_study_writes_figures_and_report(tmp_path):
 
 
 @pytest.mark.ros
-@pytest.mark.flaky(reruns=1)  # the whole system in one process on 2 cores: see the docstring
 def test_main_job_runs_the_failure_scenario(tmp_path):
     """The README's first command, in one process: report keys and what they must say.
 
-    It runs the simulator, the bridge's 100 Hz SYNC thread and three nodes on two cores;
-    one rerun absorbs a scheduling stall that a loaded machine can cause.
+    It runs the simulator, the bridge's 100 Hz SYNC thread and three nodes on two cores.
+    A scheduling stall of that process used to end in a false stuck motor (every drive's
+    heartbeat age grows while the bridge is late); the monitor no longer takes an
+    observer's stall as evidence, so no rerun.
     """
     report = tmp_path / "report.json"
     done = subprocess.run(

@@ -379,3 +379,176 @@ def test_bad_limits_and_branches_raise():
         kin.base_angles_from_pointing(GEOMETRY, [0.1, 0.0, 0.05], branches=[0, 2, 0])
     with pytest.raises(ValueError, match="phi"):
         kin.base_angles_from_tpp(GEOMETRY, [2.0, 0.05, 4.0])
+
+
+# ---------------------------------------------------------------------------------------
+# An independent oracle (issue 11): numerical loop closure from the conventions' words,
+# not the closed forms and not a round trip through the core.
+# ---------------------------------------------------------------------------------------
+from scipy.optimize import brentq, minimize_scalar  # noqa: E402
+
+ORACLE = settings(derandomize=True, max_examples=60, deadline=None)
+ORACLE_TOL = 1e-9
+
+
+def oracle_hinges(geometry: kin.Geometry) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``u_i``, ``B_i = r u_i`` and ``t_i = z x u_i`` straight from the conventions."""
+    r = geometry.b / math.sqrt(3.0)
+    alpha = np.radians([0.0, 120.0, 240.0])
+    u = np.stack([np.cos(alpha), np.sin(alpha), np.zeros(3)], axis=1)
+    t = np.cross([0.0, 0.0, 1.0], u)
+    return u, r * u, t
+
+
+def oracle_midpoint(geometry: kin.Geometry, arm: int, theta: float) -> np.ndarray:
+    """``M_i = B_i + l (-cos theta u_i + sin theta z)``."""
+    u, hinges, _ = oracle_hinges(geometry)
+    return hinges[arm] + geometry.l * (-math.cos(theta) * u[arm] + math.sin(theta) *
+                                       np.array([0.0, 0.0, 1.0]))
+
+
+def oracle_mirror_plane(tilt: float, azimuth: float, plunge: float) -> tuple[np.ndarray, float]:
+    """``Pi = {x : n.x = c}`` from the pointing: ``a = 2 n_z n - z`` makes ``n`` the unit
+    bisector of ``a`` and ``z``; C = (0, 0, p) lies on it."""
+    a = np.array([math.sin(tilt) * math.cos(azimuth), math.sin(tilt) * math.sin(azimuth),
+                  math.cos(tilt)])
+    n = a + np.array([0.0, 0.0, 1.0])
+    n /= np.linalg.norm(n)
+    return n, float(n[2] * plunge)
+
+
+def oracle_knee_out_angles(geometry: kin.Geometry, tilt: float, azimuth: float,
+                           plunge: float) -> np.ndarray | None:
+    """Each arm's knee-out base angle, by root finding on the loop closure.
+
+    Arm i closes when the link from its midpoint reaches the mirror image of its base
+    hinge: ``|M_i(theta) - D_i| = l`` with ``D_i = B_i - 2 (n.B_i - c) n``. Its roots in
+    [0, 2 pi) are bracketed on a fine grid and refined with Brent's method; knee-out is
+    the root whose midpoint is farther from the z axis. None when an arm cannot close.
+    """
+    n, c = oracle_mirror_plane(tilt, azimuth, plunge)
+    _, hinges, _ = oracle_hinges(geometry)
+    result = []
+    for arm in range(3):
+        distal = hinges[arm] - 2.0 * (n @ hinges[arm] - c) * n
+
+        def closure(theta: float, arm: int = arm, distal: np.ndarray = distal) -> float:
+            return float(np.sum((oracle_midpoint(geometry, arm, theta) - distal) ** 2)
+                         - geometry.l ** 2)
+
+        # Fine enough to separate the two roots of an arm 1e-3 rad from full reach.
+        grid = np.linspace(0.0, 2.0 * math.pi, 20001)
+        u, base, _ = oracle_hinges(geometry)
+        along = (base[arm] + geometry.l * (-np.cos(grid)[:, None] * u[arm]
+                                           + np.sin(grid)[:, None] * [0.0, 0.0, 1.0]))
+        values = np.sum((along - distal) ** 2, axis=1) - geometry.l ** 2
+        roots = [brentq(closure, grid[k], grid[k + 1], xtol=1e-15, rtol=1e-15)
+                 for k in np.flatnonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0)]
+        if not roots:
+            return None
+        radial = [math.hypot(*oracle_midpoint(geometry, arm, x)[:2]) for x in roots]
+        result.append(roots[int(np.argmax(radial))])
+    return np.array(result)
+
+
+reachable_poses = st.tuples(st.floats(0.0, 1.0), st.floats(-math.pi, math.pi),
+                            st.floats(0.05, 0.11))
+
+
+@ORACLE
+@given(reachable_poses)
+def test_inverse_kinematics_equals_a_numerical_loop_closure_solve(pose):
+    tilt, azimuth, plunge = pose
+    oracle = oracle_knee_out_angles(GEOMETRY, tilt, azimuth, plunge)
+    ik = kin.base_angles_from_pointing(GEOMETRY, [tilt, azimuth, plunge])
+    if oracle is None:
+        assert not bool(ik.reachable)
+        return
+    # Well away from full reach (where the two roots merge) the knee-out root is unique.
+    assume(np.all(ik.reach_margin > 1e-3))
+    np.testing.assert_allclose(ik.base_angles, np.mod(oracle, 2.0 * math.pi), rtol=0,
+                               atol=ORACLE_TOL)
+
+
+def test_the_oracle_covers_the_workspace():
+    """Most of the drawn poses are solved (the property test does not pass on rejects)."""
+    rng = np.random.default_rng(11)
+    poses = np.column_stack([rng.uniform(0.0, 1.0, 40), rng.uniform(-math.pi, math.pi, 40),
+                             rng.uniform(0.05, 0.11, 40)])
+    solved = sum(oracle_knee_out_angles(GEOMETRY, *pose) is not None for pose in poses)
+    assert solved >= 30
+
+
+@ORACLE
+@given(st.tuples(angles, angles, angles))
+def test_midpoints_equal_the_conventions_formula(theta):
+    fk = kin.forward_kinematics(GEOMETRY, theta)
+    expected = np.array([oracle_midpoint(GEOMETRY, arm, theta[arm]) for arm in range(3)])
+    np.testing.assert_allclose(kin.midpoints(GEOMETRY, theta), expected, rtol=0, atol=1e-15)
+    if bool(fk.valid):
+        np.testing.assert_allclose(fk.midpoints, expected, rtol=0, atol=1e-15)
+
+
+def oracle_phi(geometry: kin.Geometry, arm: int, theta: np.ndarray, plunge: float,
+               distal: np.ndarray) -> float:
+    """φ of the distal hinge ``distal`` of arm ``arm`` on the circle K, found numerically.
+
+    K is the intersection of the sphere of radius l about M_k and the sphere of radius
+    d = sqrt(p^2 + r^2) about C: subtracting the two sphere equations gives K's plane;
+    its centre q is C's projection on that plane. φ = 0 is the point of K farthest from
+    B_k (a bounded scalar maximisation), and the second axis is t_k.
+    """
+    u, hinges, axes = oracle_hinges(geometry)
+    r = geometry.b / math.sqrt(3.0)
+    centre = np.array([0.0, 0.0, plunge])
+    midpoint = oracle_midpoint(geometry, arm, float(theta[arm]))
+    d2, l2 = plunge ** 2 + r ** 2, geometry.l ** 2
+    # |x - M|^2 - l^2 = |x - C|^2 - d^2  <=>  2 (C - M).x = l^2 - d^2 + |C|^2 - |M|^2
+    normal = 2.0 * (centre - midpoint)
+    offset = l2 - d2 + centre @ centre - midpoint @ midpoint
+    q = centre - (normal @ centre - offset) / (normal @ normal) * normal
+    rho = math.sqrt(d2 - np.sum((q - centre) ** 2))
+    e2 = axes[arm]
+    e1_guess = np.cross(e2, normal / np.linalg.norm(normal))
+
+    def point(angle: float) -> np.ndarray:
+        return q + rho * (math.cos(angle) * e1_guess + math.sin(angle) * e2)
+
+    # The point of a circle farthest from a point lies opposite that point's projection
+    # on the circle's plane, seen from the centre; a bounded search over the circle
+    # confirms it (its maximiser is only sqrt(eps)-accurate, so it is not used directly).
+    unit_normal = normal / np.linalg.norm(normal)
+    toward = hinges[arm] - q
+    toward -= (toward @ unit_normal) * unit_normal
+    e1 = -toward / np.linalg.norm(toward)
+    best = minimize_scalar(lambda x: -np.linalg.norm(point(x) - hinges[arm]),
+                           bounds=(-math.pi, math.pi), method='bounded',
+                           options={'xatol': 1e-12})
+    assert np.linalg.norm(q + rho * e1 - hinges[arm]) >= -best.fun - 1e-12
+    offset_vector = distal - q
+    return math.atan2(offset_vector @ e2, offset_vector @ e1)
+
+
+@ORACLE
+@given(st.tuples(angles, angles, angles), st.sampled_from([1, 2, 3]))
+def test_tpp_equals_a_numerical_construction_of_the_circle(theta, arm):
+    theta = np.array(theta)
+    fk = kin.forward_kinematics(GEOMETRY, theta)
+    assume(bool(fk.valid) and np.all(kin.reach_margin(GEOMETRY, theta) > 1e-3))
+    tpp = kin.tpp_from_base_angles(GEOMETRY, theta, arm)
+    assume(int(tpp.degeneracy) == 0 and abs(float(tpp.tpp[2])) < math.pi - 1e-6)
+    plunge = float(fk.plunge)
+    distal = np.asarray(fk.distal_hinges)[arm - 1]
+    # D_k lies on both spheres of K ...
+    midpoint = oracle_midpoint(GEOMETRY, arm - 1, float(theta[arm - 1]))
+    r = GEOMETRY.b / math.sqrt(3.0)
+    assert np.linalg.norm(distal - midpoint) == pytest.approx(GEOMETRY.l, abs=1e-12)
+    assert np.linalg.norm(distal - [0.0, 0.0, plunge]) == pytest.approx(
+        math.hypot(plunge, r), abs=1e-12)
+    # ... and its angle there is the core's phi; theta and p are theta_k and the plunge.
+    phi = oracle_phi(GEOMETRY, arm - 1, theta, plunge, distal)
+    np.testing.assert_allclose(tpp.tpp, [theta[arm - 1], plunge, phi], rtol=0, atol=1e-8)
+    # The inverse scheme lands on the same base angles (one of its configurations).
+    configurations = kin.base_angles_from_tpp(GEOMETRY, [theta[arm - 1], plunge, phi], arm)
+    found = np.nanmin(np.max(np.abs(configurations.base_angles - theta), axis=-1))
+    assert found < 1e-7

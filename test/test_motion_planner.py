@@ -274,11 +274,9 @@ def test_replacement_is_continuous_and_within_limits(first, second, fraction):
     plan = planner.plan_pointing(at_rest(), first, 0.0)
     t_switch = fraction * plan.trajectory.duration
     state = plan.trajectory.state_at(t_switch)
-    try:
-        replacement = planner.plan_pointing(state, second, t_switch)
-    except CommandRejected as error:
-        assert str(error)
-        return
+    # Every example is planned (a refusal here would be a failure, not a pass: between two
+    # reachable poses on the operating branch a replacement is always possible).
+    replacement = planner.plan_pointing(state, second, t_switch)
     trajectory = replacement.trajectory
     np.testing.assert_allclose(trajectory.positions[0], state.position, atol=1e-12)
     np.testing.assert_allclose(trajectory.velocities[0], state.velocity, atol=1e-12)

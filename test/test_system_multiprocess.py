@@ -30,13 +30,14 @@ from typing import Any, Callable
 import numpy as np
 import pytest
 
-# Five Python processes with real-time threads share two cores here: a scheduling stall
-# of a few hundred ms (seen under outside load) can fault a drive or the bus before the
-# behaviour under test happens; two open flakes are known too (the note on issue 6:
-# a pybind11 'Unable to convert call argument' crash in rclpy's take_message, and a
-# rare false stall at start-up). Two reruns separate those from a real failure, which
-# fails every time.
-pytestmark = [pytest.mark.ros, pytest.mark.flaky(reruns=2)]
+# Five Python processes share two cores here, and no rerun covers for that. The two
+# flakes once absorbed by reruns had causes, fixed since (issue 11): the pybind11
+# 'Unable to convert call argument' crash in rclpy's take_message was KeyboardInterrupt
+# raised inside a message conversion on SIGINT (canfield_ros.runner no longer raises on
+# signals), and the false stall at start-up was a late bridge aging every drive's
+# heartbeat (the monitor no longer counts an observer's stall against a drive, and a
+# lost heartbeat is a drive fault, not a stuck motor).
+pytestmark = [pytest.mark.ros]
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = REPO / 'config'
@@ -548,7 +549,12 @@ def test_killed_controller_leaves_the_bridge_holding(nodes, spinner, ros_context
 
     wait_for(lambda: probe.truth_still(tolerance=1e-7), 5.0, 'the joint to settle', nodes)
     observed_from = time.monotonic()
-    time.sleep(1.0)
+    # At least 1 s of the bridge's stream and 31 samples of each (a loaded test process
+    # receives fewer than the 100 Hz published: sensor-data QoS drops, which is fine).
+    wait_for(lambda: time.monotonic() - observed_from >= 1.0
+             and len(probe.since('joint_setpoints', observed_from)) > 30
+             and len(probe.since('drive_sim/ground_truth', observed_from)) > 30,
+             20.0, 'the held setpoints and ground truth', nodes)
     setpoints = np.array([m.position for _, m in probe.since('joint_setpoints', observed_from)])
     truths = np.array([m.position for _, m in probe.since('drive_sim/ground_truth',
                                                           observed_from)])
