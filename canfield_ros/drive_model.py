@@ -31,7 +31,8 @@ string/domain longer than announced or than 255 bytes       0x06070012
 segmented download shorter than announced                   0x06070013
 value above the object's maximum / below its minimum        0x06090031 / 0x06090032
 value not allowed (0x6060 not 1/6/8, 0x6098 not 19/35/37,   0x06090030
-COB-ID changed while the PDO is valid, 29-bit COB-ID,
+COB-ID changed while the PDO is valid, 29-bit COB-ID, a
+restricted CAN-ID (CiA 301) for a valid PDO,
 transmission type 241..253, 0x1016 node id > 127)
 two 0x1016 entries for the same node                        0x06040043
 PDO entry: object missing, not mappable (in this            0x06040041
@@ -236,6 +237,16 @@ def _error_register_bits(code: int) -> int:
     elif high == 0xFF:
         bits |= 0x80        # manufacturer specific
     return bits
+
+
+#: CAN-IDs a PDO may not use (CiA 301 restricted CAN-IDs: NMT, TIME, SDO, NMT error
+#: control, LSS).
+_RESTRICTED_COB_IDS = ((0x000, 0x07F), (0x101, 0x180), (0x581, 0x5FF), (0x601, 0x67F),
+                       (0x6E0, 0x6FF), (0x701, 0x77F), (0x780, 0x7FF))
+
+
+def _restricted_cob_id(cob_id: int) -> bool:
+    return any(low <= cob_id <= high for low, high in _RESTRICTED_COB_IDS)
 
 
 def _is_number(var: cod.ODVariable) -> bool:
@@ -1492,6 +1503,8 @@ class SimulatedDrive:
                 if valid and not value & _COB_ID_INVALID and \
                         (value & 0x7FF) != (current & 0x7FF):
                     return cp.SDO_ABORT_VALUE_RANGE     # change the COB-ID only while off
+                if not value & _COB_ID_INVALID and _restricted_cob_id(value & 0x7FF):
+                    return cp.SDO_ABORT_VALUE_RANGE
             elif sub == 2:
                 if valid:
                     return cp.SDO_ABORT_DEVICE_STATE

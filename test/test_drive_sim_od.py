@@ -328,6 +328,9 @@ def disable_tpdo1(client: SdoClient) -> None:
      0x0800_0022),
     (disable_tpdo1, cp.encode_sdo_download_request(0x1800, 2, b'\xfc'), 0x0609_0030),
     (disable_tpdo1, cp.encode_sdo_download_request(0x1800, 2, b'\xf1'), 0x0609_0030),
+    (disable_tpdo1, cp.encode_sdo_download_request(0x1800, 1, u32(0x603)), 0x0609_0030),
+    (disable_tpdo1, cp.encode_sdo_download_request(0x1800, 1, u32(0x703)), 0x0609_0030),
+    (disable_tpdo1, cp.encode_sdo_download_request(0x1800, 1, u32(0x000)), 0x0609_0030),
 ])
 def test_sdo_abort_codes(prepare, request_frame, code):
     drive = make_drive()
