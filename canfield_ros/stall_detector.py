@@ -368,6 +368,8 @@ class DriveReport:
             The first that applies: a reboot while enabled, a FAULT state, a drop out of
             operation, an active EMCY, statusword bit 13, a lost heartbeat.
         """
+        if self.blocking_emcy:
+            return None  # the drive reports its motor blocked: a stuck motor, not this
         emcy = None
         if self.emcy_active and self.emcy_code is not None and self.emcy_code != 0:
             emcy = self.emcy_code

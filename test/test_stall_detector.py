@@ -247,9 +247,11 @@ def test_a_reported_blockage_is_a_stuck_motor():
     detector = StallDetector()
     detector.update_feedback(FeedbackSample.from_arrays(9.99, [1.0, 1.5, 2.0], [0, 0, 0],
                                                         [1.0, 1.5, 2.0], [0, 0, 0]))
+    assert report.drive_fault(0.35) is None  # never a drive fault meanwhile (a hold)
     (stall,) = detector.update_drive_report(2, report, 10.0)
     assert stall.motor == 2 and stall.cause is StallCause.EMCY and stall.angle == 1.5
     assert stall.detected == 10.0 and stall.onset == 10.0  # at rest since start-up
+    assert detector.drive_faults == ()
     assert detector.update_drive_report(2, report, 10.1) == []  # latched once
 
 
