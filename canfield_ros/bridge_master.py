@@ -34,8 +34,6 @@ Positions are θ_i of ``docs/kinematics-conventions.md`` in radians; time is
 from __future__ import annotations
 
 import collections
-import enum
-import errno
 import logging
 import math
 import os
@@ -51,6 +49,8 @@ import numpy as np
 
 from canfield_ros import canopen_protocol as cp
 from canfield_ros import drive_description as ddesc
+from canfield_ros.bridge_statistics import CycleStatistics
+from canfield_ros.bus_link import BusLink, BusState, frame_bits
 from canfield_ros.can_bus import FrameDispatcher, open_bus
 from canfield_ros.drive_boot import BootError, BootResult, SdoChannel, run_boot
 from canfield_ros.drive_description import (DEFAULT_PDO_LAYOUT, BootPlan, BootSettings,
@@ -61,7 +61,7 @@ from canfield_ros.setpoint_stream import (JOINT_NAMES, NUM_MOTORS, MotionLimits,
 
 __all__ = ['BAD_FRAME_KINDS', 'BusState', 'DriveConfig', 'DriveSnapshot', 'BusSnapshot',
            'CycleSample', 'RequestOutcome', 'BridgeMaster', 'drive_controlword',
-           'frame_bits']
+           'frame_bits', 'describe_missed_syncs']
 
 #: Kinds of received frames the master counts as bad and ignores.
 BAD_FRAME_KINDS = (
@@ -85,16 +85,10 @@ BAD_FRAME_KINDS = (
 _DRIVE_HANDLED_KINDS = {cp.FrameKind.TPDO1, cp.FrameKind.TPDO2, cp.FrameKind.EMCY,
                         cp.FrameKind.HEARTBEAT, cp.FrameKind.SDO_TX}
 
-# Ring-buffer sizes for timing statistics (about 100 s at 1 kHz).
-_TIMING_SAMPLES = 100_000
 # Spin (instead of sleep) for the last part of a wait: sleep overshoots by ~0.1 ms.
 _SPIN_SECONDS = 0.0003
 # How long before its deadline a cycle is computed (at most a quarter period).
 _COMPUTE_LEAD_SECONDS = 0.0004
-# Consecutive send errors (or seconds of receive errors) after which the bus is lost.
-_SEND_ERRORS_LOST = 20
-_RECEIVE_ERROR_SECONDS = 0.3
-_LOST_ERRNOS = {errno.ENODEV, errno.ENXIO, errno.ENETDOWN, errno.EBADF, errno.ENETUNREACH}
 _CONTROLWORD = ObjectAddress(0x6040)
 _TARGET_POSITION = ObjectAddress(0x607A)
 #: What the master can put into an RPDO.
@@ -110,15 +104,6 @@ _SW_HOMING_ATTAINED = 1 << 12
 _SW_HOMING_ERROR = 1 << 13
 _POSITION_ACTUAL = ObjectAddress(0x6064)
 _VELOCITY_ACTUAL = ObjectAddress(0x606C)
-
-
-class BusState(enum.Enum):
-    """Health of the CAN bus as seen by the master."""
-
-    STOPPED = 'stopped'      # not started, or shut down
-    ACTIVE = 'active'        # open, no recent errors
-    ERROR = 'error'          # open, recent send/receive errors or error frames
-    LOST = 'lost'            # closed after failures; reopening with back-off
 
 
 @dataclass(frozen=True)
@@ -382,27 +367,6 @@ def drive_controlword(state: cp.Cia402State | None, *, enable: bool, fault_reset
     return word
 
 
-def frame_bits(data_length: int) -> int:
-    """Worst-case bits on the wire of a standard CAN 2.0A data frame.
-
-    ``44 + 8·n`` frame bits plus worst-case bit stuffing of the 34 + 8·n stuffed bits,
-    plus 3 bits of interframe space.
-
-    Parameters
-    ----------
-    data_length : int
-        Data bytes, 0..8.
-
-    Returns
-    -------
-    int
-        Bits, e.g. 135 for 8 data bytes.
-    """
-    if not 0 <= data_length <= 8:
-        raise ValueError(f'data_length = {data_length!r} must be 0..8')
-    return 44 + 8 * data_length + (34 + 8 * data_length - 1) // 4 + 3
-
-
 class _Throttle:
     """Lets one message per key through every ``period`` seconds."""
 
@@ -492,6 +456,18 @@ class _Drive:
         # Homing: the drive moves by itself; its setpoint follows the measured position.
         return (self.wanted and self.reached and not self.homing
                 and self.cia402_state is cp.Cia402State.OPERATION_ENABLED)
+
+
+def describe_missed_syncs(late: float, period: float, skipped: int, total: int) -> str:
+    """Log text of skipped SYNC cycles. ``late`` (s) is how late the SYNC thread woke for
+    its deadline; below half a period the cycle was skipped because the previous SYNC went
+    out late and this one would have followed it too closely."""
+    if late >= period / 2:
+        cause = f'SYNC thread woke {late * 1e3:.1f} ms late'
+    else:
+        cause = ('the previous SYNC went out late and this one would have followed it '
+                 f'within {period / 4 * 1e3:.2g} ms')
+    return f'{cause}: {skipped} SYNC cycle(s) skipped ({total} in total)'
 
 
 def _latency_start(received_at: float | None, now: float) -> float:
@@ -643,8 +619,6 @@ class BridgeMaster:
                                      f'{", ".join(str(a) for a in _RPDO_SOURCES)}')
         self.pdo_layout = pdo_layout
         self._logger = logger or logging.getLogger(__name__)
-        self._bus_factory = bus_factory
-        self._backoff_first, self._backoff_max = reopen_backoff
         self._switch_interval = switch_interval
         self.sync_priority = sync_priority
         self._sync_scheduling = 'not started'
@@ -658,38 +632,17 @@ class BridgeMaster:
         self._halt = False
         self._requests: collections.deque[_Request] = collections.deque()
         self._throttle = _Throttle(1.0)
-
-        self._bus: can.BusABC | None = None
-        self._dispatcher: FrameDispatcher | None = None
-        self._bus_state = BusState.STOPPED
-        self._last_error = ''
-        self._send_errors = 0
-        self._consecutive_send_errors = 0
-        self._receive_errors = 0
-        self._receive_error_since: float | None = None
-        self._reopen_count = 0
-        self._ever_opened = False
-        self._next_reopen = 0.0
-        self._backoff = self._backoff_first
-        self._error_until = 0.0
-        self._error_frames_seen = 0
-
-        self._frames_rx = 0
-        self._frames_tx = 0
-        self._bits_tx = 0
-        self._bits_rx = 0
+        self._link = BusLink(interface, channel, bitrate, logger=self._logger,
+                             throttle=self._throttle, bus_factory=bus_factory,
+                             reopen_backoff=reopen_backoff)
         self._bad = collections.Counter({kind: 0 for kind in BAD_FRAME_KINDS})
         self._rejected_commands = 0
-        self._dispatcher_counts_base: collections.Counter[str] = collections.Counter()
 
         self._thread: threading.Thread | None = None
         self._running = False
         self._cycle = 0
-        self._missed = 0
+        self._statistics = CycleStatistics()
         self._next_heartbeat = 0.0
-        self._sync_times = np.full(_TIMING_SAMPLES, np.nan)
-        self._cycle_durations = np.full(_TIMING_SAMPLES, np.nan)
-        self._command_latencies: collections.deque[float] = collections.deque(maxlen=10_000)
         self._pending_command_time: float | None = None
         self._cycle_condition = threading.Condition()
         self._last_sample: CycleSample | None = None
@@ -740,7 +693,7 @@ class BridgeMaster:
         thread = self._thread
         if thread is None:
             return
-        if thread.is_alive() and self._bus_state is not BusState.LOST:
+        if thread.is_alive() and self._link.state is not BusState.LOST:
             with self._lock:
                 any_enabled = any(d.wanted or d.cia402_state is cp.Cia402State.OPERATION_ENABLED
                                   for d in self._drives)
@@ -751,9 +704,9 @@ class BridgeMaster:
         self._running = False
         thread.join(timeout=2.0)
         self._thread = None
-        self._close_bus()
+        self._link.close()
         with self._lock:
-            self._bus_state = BusState.STOPPED
+            self._link.state = BusState.STOPPED
             for request in self._requests:
                 request.finish(False, 'bridge shutting down')
             self._requests.clear()
@@ -778,13 +731,17 @@ class BridgeMaster:
 
     # ================================================================== bus handling
     def _try_open_bus(self) -> bool:
-        try:
-            bus = self._bus_factory(self.interface, self.channel, self.bitrate)
-        except (can.CanError, OSError, ValueError) as error:
-            # ValueError: bad configuration; still retried, but reported every time.
-            self._mark_lost(f'cannot open {self.interface} bus {self.channel!r}: {error}')
+        reopened = self._link.open(self._register_handlers)
+        if reopened is None:
             return False
-        dispatcher = FrameDispatcher(bus, on_error=self._on_receive_error)
+        # A (re)opened bus: boot and configure every drive (they may have been reset or
+        # power-cycled meanwhile); each is NMT-started once configured, and stays
+        # disabled until asked.
+        for drive in self._drives:
+            self._start_boot(drive, 'bus opened' if not reopened else 'bus reopened')
+        return True
+
+    def _register_handlers(self, dispatcher: FrameDispatcher) -> None:
         for drive in self._drives:
             node = drive.config.node_id
             if drive.plan is not None:
@@ -795,27 +752,6 @@ class BridgeMaster:
             dispatcher.add_handler(cp.emcy_cob_id(node), self._on_emcy)
             dispatcher.add_handler(cp.heartbeat_cob_id(node), self._on_heartbeat)
         dispatcher.add_fallback(self._on_other_frame)
-        with self._lock:
-            self._bus = bus
-            self._dispatcher = dispatcher
-            self._bus_state = BusState.ACTIVE
-            self._consecutive_send_errors = 0
-            self._receive_error_since = None
-            self._backoff = self._backoff_first
-            reopened = self._ever_opened
-            self._ever_opened = True
-            if reopened:
-                self._reopen_count += 1
-        dispatcher.start()
-        if reopened:
-            self._logger.warning(f'CAN bus {self.interface}:{self.channel} reopened '
-                                 f'(reopen #{self._reopen_count})')
-        # A (re)opened bus: boot and configure every drive (they may have been reset or
-        # power-cycled meanwhile); each is NMT-started once configured, and stays
-        # disabled until asked.
-        for drive in self._drives:
-            self._start_boot(drive, 'bus opened' if not reopened else 'bus reopened')
-        return True
 
     # ================================================================== drive boot
     def _boot_settings(self, d: _Drive, identity: ddesc.Identity) -> BootSettings:
@@ -863,6 +799,15 @@ class BridgeMaster:
     def _start_boot(self, d: _Drive, reason: str) -> None:
         """Boot ``d`` in a thread of its own (drives boot in parallel); supersedes a boot
         under way."""
+        if d.plan is None:
+            # The device file was unusable: read it again (the user may have fixed it),
+            # and receive the TPDOs of the new plan.
+            self._prepare_boot(d)
+            dispatcher = self._link.dispatcher
+            if d.plan is not None and dispatcher is not None:
+                for mapping in d.plan.tpdos:
+                    dispatcher.add_handler(mapping.cob_id(d.config.node_id),
+                                           self._make_tpdo_handler(d, mapping))
         with self._lock:
             d.boot_generation += 1
             generation = d.boot_generation
@@ -971,89 +916,12 @@ class BridgeMaster:
                         d.velocity_counts = (d.position_counts - previous) / (periods * period)
         return on_tpdo
 
-    def _close_bus(self) -> None:
-        with self._lock:
-            dispatcher, self._dispatcher = self._dispatcher, None
-            bus, self._bus = self._bus, None
-        if dispatcher is not None:
-            dispatcher.stop()
-            # Keep the dispatcher's own counts (extended/remote/error frames) across reopens.
-            self._dispatcher_counts_base.update(dispatcher.counts())
-        if bus is not None:
-            try:
-                bus.shutdown()
-            except (can.CanError, OSError) as error:
-                self._logger.warning(f'CAN bus shutdown failed: {error}')
-
-    def _mark_lost(self, reason: str) -> None:
-        with self._lock:
-            first_time = self._bus_state is not BusState.LOST
-            self._bus_state = BusState.LOST
-            self._last_error = reason
-            self._next_reopen = time.monotonic() + self._backoff
-            backoff = self._backoff
-            self._backoff = min(self._backoff * 2.0, self._backoff_max)
-        if first_time or self._throttle('bus-lost'):
-            self._logger.error(f'CAN bus lost: {reason}; reopening in {backoff:.2g} s')
-
-    def _on_receive_error(self, error: Exception) -> None:
-        with self._lock:
-            self._receive_errors += 1
-            self._last_error = f'receive: {error}'
-            self._error_until = time.monotonic() + 1.0
-            if self._receive_error_since is None:
-                self._receive_error_since = time.monotonic()
-        if self._throttle('rx-error'):
-            self._logger.warning(f'CAN receive error on {self.interface}:{self.channel}: '
-                                 f'{error}')
-
     def _send(self, msg: can.Message) -> bool:
-        bus = self._bus
-        if bus is None:
-            return False
-        try:
-            bus.send(msg, timeout=0.0)
-        except (can.CanError, OSError) as error:
-            self._send_errors += 1
-            self._consecutive_send_errors += 1
-            self._last_error = f'send: {error}'
-            self._error_until = time.monotonic() + 1.0
-            code = getattr(error, 'error_code', None) or getattr(error, 'errno', None)
-            if code in _LOST_ERRNOS or self._consecutive_send_errors >= _SEND_ERRORS_LOST:
-                self._mark_lost(f'send failed: {error}')
-            elif self._throttle('tx-error'):
-                self._logger.warning(f'CAN send error on {self.interface}:{self.channel}: '
-                                     f'{error}')
-            return False
-        self._consecutive_send_errors = 0
-        self._frames_tx += 1
-        self._bits_tx += frame_bits(msg.dlc)
-        return True
-
-    def _check_bus_health(self, now: float) -> None:
-        if self._bus_state is BusState.LOST:
-            if now >= self._next_reopen:
-                self._close_bus()
-                self._try_open_bus()
-            return
-        since = self._receive_error_since
-        if since is not None and now - since > _RECEIVE_ERROR_SECONDS:
-            self._mark_lost(f'receive failing for {now - since:.2f} s: {self._last_error}')
-            return
-        dispatcher = self._dispatcher
-        if dispatcher is not None:
-            error_frames = dispatcher.counts(include_bus=False).get('error_frame', 0)
-            if error_frames != self._error_frames_seen:
-                self._error_frames_seen = error_frames
-                self._error_until = now + 1.0
-        self._bus_state = BusState.ERROR if now < self._error_until else BusState.ACTIVE
+        return self._link.send(msg)
 
     # ================================================================== receive handlers
     def _count_rx(self, msg: can.Message) -> None:
-        self._frames_rx += 1
-        self._bits_rx += frame_bits(min(msg.dlc, 8))
-        if self._receive_error_since is not None:
-            self._receive_error_since = None
+        self._link.count_rx(msg)
 
     def _bad_frame(self, kind: str, msg: can.Message, detail: str) -> None:
         with self._lock:
@@ -1428,16 +1296,10 @@ class BridgeMaster:
                     boot_transfers=d.boot_transfers, boot_duration=d.boot_duration))
             return snapshots
 
-    def _dispatcher_counts(self) -> collections.Counter[str]:
-        counts = collections.Counter(self._dispatcher_counts_base)
-        dispatcher = self._dispatcher
-        if dispatcher is not None:
-            counts.update(dispatcher.counts())
-        return counts
-
     def bus_snapshot(self) -> BusSnapshot:
         """Bus health and counters."""
-        counts = self._dispatcher_counts()
+        link = self._link
+        counts = link.counts()
         with self._lock:
             bad = dict(self._bad)
             # The dispatcher drops these before any handler sees them.
@@ -1451,26 +1313,16 @@ class BridgeMaster:
                 'extended', 'remote', 'error_frame', 'fd_frame', 'undecodable_datagram',
                 'rx_overflow'))
             return BusSnapshot(
-                state=self._bus_state, interface=self.interface, channel=self.channel,
-                frames_rx=self._frames_rx + dropped, frames_tx=self._frames_tx, bad_frames=bad,
-                sync_cycles=self._cycle, missed_syncs=self._missed,
-                send_errors=self._send_errors, receive_errors=self._receive_errors,
-                reopen_count=self._reopen_count, last_error=self._last_error,
+                state=link.state, interface=self.interface, channel=self.channel,
+                frames_rx=link.frames_rx + dropped, frames_tx=link.frames_tx, bad_frames=bad,
+                sync_cycles=self._cycle, missed_syncs=self._statistics.missed,
+                send_errors=link.send_errors, receive_errors=link.receive_errors,
+                reopen_count=link.reopen_count, last_error=link.last_error,
                 rejected_commands=self._rejected_commands)
 
     def traffic_bits(self) -> tuple[int, int]:
         """Worst-case bits sent and received so far (see :func:`frame_bits`)."""
-        return self._bits_tx, self._bits_rx
-
-    @property
-    def accepting_commands(self) -> bool:
-        """True when a command would be accepted now (drives enabled, not halted)."""
-        with self._lock:
-            try:
-                self._check_accepting()
-            except ValueError:
-                return False
-            return self._stream.initialized
+        return self._link.bits_tx, self._link.bits_rx
 
     def wait_for_cycle(self, after: int, timeout: float) -> CycleSample | None:
         """Wait for a SYNC cycle later than ``after``; returns its sample or None."""
@@ -1485,28 +1337,20 @@ class BridgeMaster:
 
     def sync_intervals(self) -> np.ndarray:
         """Measured intervals between consecutive SYNC sends, seconds (most recent last)."""
-        times = self._sync_times
-        count = min(self._cycle, _TIMING_SAMPLES)
-        index = self._cycle % _TIMING_SAMPLES
-        ordered = np.concatenate((times[index:], times[:index]))[-count:]
-        return np.diff(ordered[np.isfinite(ordered)])
+        return self._statistics.sync_intervals(self._cycle)
 
     def cycle_durations(self) -> np.ndarray:
         """Time each cycle took from SYNC to the last RPDO sent, seconds."""
-        values = self._cycle_durations
-        return values[np.isfinite(values)].copy()
+        return self._statistics.cycle_durations()
 
     def command_latencies(self) -> np.ndarray:
         """Seconds from each accepted command to the first RPDO that carried it."""
-        return np.array(self._command_latencies, dtype=np.float64)
+        return self._statistics.command_latencies()
 
     def reset_statistics(self) -> None:
         """Forget timing samples (for benchmarks)."""
         with self._lock:
-            self._sync_times[:] = np.nan
-            self._cycle_durations[:] = np.nan
-            self._command_latencies.clear()
-            self._missed = 0
+            self._statistics.reset()
 
     @property
     def sync_scheduling(self) -> str:
@@ -1555,15 +1399,14 @@ class BridgeMaster:
                 # and count the cycles left out.
                 earliest = max(now, last_sent + period / 4)
                 skipped = max(1, math.ceil((earliest - deadline) / period))
-                self._missed += skipped
+                self._statistics.record_missed(skipped)
                 deadline += skipped * period
                 if self._throttle('missed-sync'):
-                    self._logger.warning(f'SYNC thread late by {late * 1e3:.1f} ms: '
-                                         f'{skipped} cycle(s) skipped '
-                                         f'({self._missed} in total)')
+                    self._logger.warning(describe_missed_syncs(late, period, skipped,
+                                                           self._statistics.missed))
                 continue
             try:
-                self._check_bus_health(clock())
+                self._link.check_health(clock(), self._try_open_bus)
                 messages, sample, carried = self._compute_cycle(deadline)
                 while clock() < deadline:
                     pass
@@ -1578,23 +1421,23 @@ class BridgeMaster:
     def _emit_cycle(self, now: float, messages: list[can.Message], sample: CycleSample,
                     carried: float | None) -> None:
         """Send SYNC, the cycle's RPDOs and (when due) the master heartbeat."""
-        bus_up = self._bus is not None and self._bus_state is not BusState.LOST
+        bus_up = self._link.up
         sent = False
         if bus_up:
             sent = self._send(can.Message(arbitration_id=cp.SYNC_COB_ID, is_extended_id=False,
                                           data=b''))
             if sent:
-                self._sync_times[self._cycle % _TIMING_SAMPLES] = now
+                self._statistics.record_sync(self._cycle, now)
             for msg in messages:
                 self._send(msg)
             if carried is not None and messages:
-                self._command_latencies.append(time.monotonic() - carried)
+                self._statistics.record_latency(time.monotonic() - carried)
             if now >= self._next_heartbeat:
                 self._next_heartbeat = now + self.master_heartbeat_period
                 self._send(can.Message(arbitration_id=cp.heartbeat_cob_id(self.master_node_id),
                                        is_extended_id=False,
                                        data=cp.encode_heartbeat(cp.NmtState.OPERATIONAL)))
-            self._cycle_durations[self._cycle % _TIMING_SAMPLES] = time.monotonic() - now
+            self._statistics.record_duration(self._cycle, time.monotonic() - now)
         self._cycle += 1
         if not sent:
             return  # no SYNC, no feedback: nothing new to publish
@@ -1730,11 +1573,18 @@ class BridgeMaster:
                 for d in self._drives:
                     if d.boot_state in ('error', 'waiting'):
                         self._start_boot(d, 'recover')
-            if any(d.boot_state == 'booting' for d in self._drives):
-                # Boots under way (start-up, a reboot, recover): enable once they end.
+            if self._boots_settling():
+                # Boots under way (start-up, a reboot, recover): enable once they end and
+                # the drives have reported their state (a fault to reset, a position).
                 request.phase = 'boot'
                 return
             self._apply_enable(request, now)
+
+    def _boots_settling(self) -> bool:
+        """A drive is booting, or was configured and has sent no PDO since."""
+        return any(d.boot_state == 'booting'
+                   or (d.boot_state == 'configured' and d.cia402_state is None)
+                   for d in self._drives)
 
     def _boot_refusal(self, kind: str) -> str:
         """Why ``kind`` cannot enable the drives now ('' if every drive is configured)."""
@@ -1797,12 +1647,18 @@ class BridgeMaster:
                                f'{[d.config.node_id for d in left]}')
             return
         if request.kind in ('enable', 'recover') and request.phase == 'boot':
-            if any(d.boot_state == 'booting' for d in self._drives):
+            if self._boots_settling():
                 if now > request.deadline:
                     request.finish(False, f'{request.kind} timed out while drives boot: '
-                                   + '; '.join(f'node {d.config.node_id}: {d.boot_message}'
-                                               for d in self._drives
-                                               if d.boot_state == 'booting'))
+                                   + '; '.join(
+                                       f'node {d.config.node_id}: {d.boot_message}'
+                                       if d.boot_state == 'booting' else
+                                       f'node {d.config.node_id}: configured, but sends no '
+                                       'PDOs (check its TPDO configuration)'
+                                       for d in self._drives
+                                       if d.boot_state == 'booting' or (
+                                           d.boot_state == 'configured'
+                                           and d.cia402_state is None)))
                 return
             request.phase = ''
             self._apply_enable(request, now)

@@ -652,6 +652,8 @@ def boot_plan(od: cod.ObjectDictionary, node_id: int, settings: BootSettings,
         address = ObjectAddress(var.index, var.subindex)
         if var.value is None or address in written or var.access_type not in _WRITABLE:
             continue
+        if _RPDO_COMM <= var.index < _TPDO_MAP + 0x200:
+            continue  # PDO parameters belong to the layout (and are refused while valid)
         if not isinstance(var.value, int) or var.data_type not in cod.ODVariable.STRUCT_TYPES:
             continue
         writes.append(_write(od, var.index, var.subindex, int(var.value),

@@ -98,6 +98,17 @@ def test_frame_bits():
         frame_bits(9)
 
 
+def test_missed_sync_messages_never_contradict_themselves():
+    from canfield_ros.bridge_master import describe_missed_syncs
+
+    late = describe_missed_syncs(0.0123, 0.01, 2, 7)
+    assert late == 'SYNC thread woke 12.3 ms late: 2 SYNC cycle(s) skipped (7 in total)'
+    # Skipped while not late (the previous SYNC went out late): no negative lateness.
+    early = describe_missed_syncs(-0.0002, 0.01, 1, 8)
+    assert 'late by -' not in early and '-0.2' not in early
+    assert early.startswith('the previous SYNC went out late') and '2.5 ms' in early
+
+
 def test_sync_schedule_keeps_its_rate_and_counts_missed_cycles():
     channel = f'sched-{uuid.uuid4().hex[:8]}'
     recorder = can.Bus(interface='virtual', channel=channel)

@@ -176,6 +176,7 @@ def test_dcf_stored_values_and_extra_writes_come_last_in_order(tmp_path: Path):
     od = dd.simulated_drive_object_dictionary()
     od[0x2000].value = 1500          # ParameterValue in a DCF
     od[0x6072].value = 1200
+    od[0x1A00][1].value = 0x6064_0020  # PDO parameters are the layout's, never stored values
     path = tmp_path / 'drive.dcf'
     canopen.export_od(od, str(path), doc_type='dcf')
     loaded = dd.load_object_dictionary(path, NODE)
@@ -183,6 +184,8 @@ def test_dcf_stored_values_and_extra_writes_come_last_in_order(tmp_path: Path):
     extra = ((ObjectAddress(0x2001), 250), (ObjectAddress(0x2000), 1600))
     plan = dd.boot_plan(loaded, NODE, BootSettings(**{**SETTINGS.__dict__,
                                                       'extra_writes': extra}))
+    assert [w.value for w in plan.writes if w.address == ObjectAddress(0x1A00, 1)] == [
+        0x6041_0010]
     tail = [(w.address, w.value, w.purpose) for w in plan.writes[-4:]]
     assert tail == [(ObjectAddress(0x2000), 1500, 'stored parameter value of the DCF'),
                     (ObjectAddress(0x6072), 1200, 'stored parameter value of the DCF'),
