@@ -1016,9 +1016,33 @@ class BridgeMaster:
 
     # ================================================================== commands (any thread)
     def set_limits(self, limits: MotionLimits) -> None:
-        """Replace the motion limits; goals accepted later are checked against them."""
+        """Replace the motion limits; goals accepted later are checked against them.
+
+        The drives' software position limits (0x607D) follow: the boot plans are remade
+        and the configured drives get the new limits over SDO, in a thread of their own.
+        """
         with self._lock:
             self._stream.limits = limits
+            for d in self._drives:
+                self._prepare_boot(d)
+            configured = [d for d in self._drives
+                          if d.boot_state == 'configured' and d.plan is not None]
+        if configured and self._running:
+            threading.Thread(target=self._write_position_limits, args=(configured,),
+                             name='canfield-limits', daemon=True).start()
+
+    def _write_position_limits(self, drives: list[_Drive]) -> None:
+        for d in drives:
+            plan, sdo = d.plan, d.sdo
+            if plan is None or sdo is None:
+                continue
+            writes = [w for w in plan.writes if w.address.index == 0x607D]
+            try:
+                for write in writes:
+                    sdo.download(write)
+            except BootError as error:
+                self._logger.error(f'{JOINT_NAMES[d.motor]} (node {d.config.node_id}): new '
+                                   f'software position limits not written: {error}')
 
     @property
     def limits(self) -> MotionLimits:
@@ -1634,6 +1658,12 @@ class BridgeMaster:
                 if np.all(np.isfinite(measured)):
                     stream.reset(measured)
             else:
+                # A motor that is not running was stepped toward the old goal this cycle
+                # after its reset to the measured position; hold it where it stands, not
+                # where that step would brake to (2·a·dt² further).
+                for d in self._drives:
+                    if not d.running and math.isfinite(d.measured):
+                        stream.reset_motor(d.motor, d.measured)
                 stream.hold()
 
     def _check_done(self, request: _Request, now: float) -> None:

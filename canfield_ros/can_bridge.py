@@ -365,6 +365,9 @@ def motion_limits_from_parameters(values: dict[str, Any]) -> MotionLimits:
     if not all(lo < hi for lo, hi in zip(lower, upper)):
         raise ValueError(f'parameter motor_limits.lower = {lower} must be below '
                          f'motor_limits.upper = {upper} for every motor')
+    if not all(0.0 <= lo and hi <= 2.0 * math.pi for lo, hi in zip(lower, upper)):
+        raise ValueError(f'parameter motor_limits = [{lower}, {upper}] must lie in [0, 2π] '
+                         'rad (a base angle θ_i, docs/kinematics-conventions.md)')
     return MotionLimits(np.array(lower), np.array(upper), np.array(velocity),
                         np.array(acceleration))
 
@@ -574,6 +577,12 @@ class CanBridgeNode(Node):
         torque = _vector('rated_torque', values['rated_torque'])
         if not all(t > 0 for t in torque):
             raise ValueError(f'parameter rated_torque = {torque} must be > 0 N m')
+        heartbeat_period = values['heartbeat_period_ms'] / 1000.0
+        if values['heartbeat_timeout'] < 2.0 * heartbeat_period:
+            raise ValueError(f'parameter heartbeat_timeout = {values["heartbeat_timeout"]} s '
+                             f'must be at least two drive heartbeat periods '
+                             f'(heartbeat_period_ms = {values["heartbeat_period_ms"]}), or '
+                             'every drive looks stale between two heartbeats')
         if values['heartbeat_fault_timeout'] < values['heartbeat_timeout']:
             raise ValueError(f'parameter heartbeat_fault_timeout = '
                              f'{values["heartbeat_fault_timeout"]} s must be >= '

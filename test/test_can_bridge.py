@@ -785,9 +785,24 @@ def test_runtime_parameter_changes_are_validated(harness):
     assert not result.successful and 'heartbeat_timeout' in result.reason
     result = bridge.set_parameters([Parameter('sync_period', value=0.002)])[0]
     assert not result.successful and 'read-only' in result.reason
+    # In range, but inconsistent with the others (issue 11 item 6): refused with the reason.
+    result = bridge.set_parameters([Parameter('motor_limits.upper', value=[3.05, 100.0, 3.05])])[0]
+    assert not result.successful and '[0, 2π]' in result.reason
+    result = bridge.set_parameters([Parameter('heartbeat_timeout', value=0.15)])[0]
+    assert not result.successful and 'heartbeat_period_ms' in result.reason
+    result = bridge.set_parameters([Parameter('master_heartbeat_period_ms', value=600)])[0]
+    assert not result.successful and 'master_heartbeat_timeout_ms' in result.reason
     result = bridge.set_parameters([Parameter('max_velocity', value=[0.5, 0.5, 0.5])])[0]
     assert result.successful, result.reason
     assert bridge.master.limits.max_velocity.tolist() == [0.5, 0.5, 0.5]
+    # New motor limits reach the drives' software position limits (0x607D) over SDO.
+    assert bridge.master.wait_for_boot(5.0)
+    result = bridge.set_parameters([Parameter('motor_limits.upper', value=[3.0, 3.05, 3.05])])[0]
+    assert result.successful, result.reason
+    expected = UNITS.counts_from_angle(3.0)
+    harness.wait_for(lambda: harness.sim.drive(0).object_value(0x607D, 2) == expected, 3.0,
+                     '0x607D:02 of drive 1 rewritten')
+    assert harness.sim.drive(1).object_value(0x607D, 2) == UNITS.counts_from_angle(3.05)
 
 
 def test_bad_startup_parameters_raise_value_errors(ros_context):
