@@ -800,9 +800,9 @@ def test_runtime_parameter_changes_are_validated(harness):
     result = bridge.set_parameters([Parameter('motor_limits.upper', value=[3.0, 3.05, 3.05])])[0]
     assert result.successful, result.reason
     expected = UNITS.counts_from_angle(3.0)
-    harness.wait_for(lambda: harness.sim.drive(0).object_value(0x607D, 2) == expected, 3.0,
+    harness.wait_for(lambda: harness.sim.drive(1).object_value(0x607D, 2) == expected, 3.0,
                      '0x607D:02 of drive 1 rewritten')
-    assert harness.sim.drive(1).object_value(0x607D, 2) == UNITS.counts_from_angle(3.05)
+    assert harness.sim.drive(2).object_value(0x607D, 2) == UNITS.counts_from_angle(3.05)
 
 
 def test_bad_startup_parameters_raise_value_errors(ros_context):
