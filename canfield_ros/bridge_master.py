@@ -34,6 +34,7 @@ Positions are θ_i of ``docs/kinematics-conventions.md`` in radians; time is
 from __future__ import annotations
 
 import collections
+import dataclasses
 import logging
 import math
 import os
@@ -778,7 +779,14 @@ class BridgeMaster:
         try:
             od = ddesc.load_object_dictionary(d.config.device_file, node)
             identity = ddesc.Identity.from_dictionary(od).overridden(*d.config.expected_identity)
-            plan = ddesc.boot_plan(od, node, self._boot_settings(d, identity), self.pdo_layout)
+            settings = self._boot_settings(d, identity)
+            if d.config.homing.needed:
+                # An incremental encoder counts from where it was powered up: limits in
+                # counts mean nothing (and move the motor at enable) until it is homed,
+                # when home_drives writes them.
+                settings = dataclasses.replace(
+                    settings, position_limits_counts=(cp.INT32_MIN, cp.INT32_MAX))
+            plan = ddesc.boot_plan(od, node, settings, self.pdo_layout)
             homing = (ddesc.homing_plan(od, d.config.homing) if d.config.homing.needed
                       else ())
         except (DeviceFileError, ValueError) as error:
@@ -1283,11 +1291,26 @@ class BridgeMaster:
                     raise BootError('0x6061 does not report CSP after 0x6060 = 8')
             except BootError as failure:
                 error = (error + '; ' if error else '') + f'back to CSP: {failure}'
+            if not error:
+                # Homed: the counts are the machine's now; limit them (see _prepare_boot).
+                try:
+                    limits = self._boot_settings(d, ddesc.Identity()).position_limits_counts
+                    for write in ddesc.position_limit_writes(d.od, *limits):
+                        sdo.download(write)
+                        read = ddesc.SdoRead(write.address, write.size, write.signed,
+                                             write.purpose, write.value)
+                        if sdo.upload(read) != write.value:
+                            raise BootError(f'{write.address} does not read back '
+                                            f'{write.value} after homing')
+                except (BootError, DeviceFileError) as failure:
+                    error = f'software position limits after homing: {failure}'
             with self._lock:
                 d.homing = ''
                 d.reached = False  # re-enters from the measured (homed) position
                 if math.isfinite(d.measured) and self._stream.initialized:
                     self._stream.reset_motor(d.motor, d.measured)
+                    # The goal too: the one from before homing is in the old counts.
+                    self._stream.hold()
         return error
 
     # ================================================================== snapshots

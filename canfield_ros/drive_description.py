@@ -40,6 +40,7 @@ __all__ = [
     'describe_sdo_abort', 'interpolation_time_period', 'variable',
     'DEVICE_PROFILE_CIA402', 'SIMULATED_DRIVE_IDENTITY', 'HOMING_METHODS',
     'MODE_PROFILE_POSITION', 'MODE_HOMING', 'HomingSettings', 'homing_plan', 'mode_writes',
+    'position_limit_writes',
 ]
 
 #: The built-in description of the simulated drive (what ``drive_sim --write-eds`` writes).
@@ -641,11 +642,7 @@ def boot_plan(od: cod.ObjectDictionary, node_id: int, settings: BootSettings,
                          'following error window (counts)'))
     writes.append(_write(od, 0x6066, 0, settings.following_error_timeout_ms,
                          'following error time-out (ms)'))
-    low, high = settings.position_limits_counts
-    if low > high:
-        raise DeviceFileError(f'software position limits: min {low} > max {high} counts')
-    writes.append(_write(od, 0x607D, 1, low, 'software position limit min (counts)'))
-    writes.append(_write(od, 0x607D, 2, high, 'software position limit max (counts)'))
+    writes.extend(position_limit_writes(od, *settings.position_limits_counts))
 
     written = {w.address for w in writes}
     for var in _variables(od):
@@ -718,6 +715,21 @@ def homing_plan(od: cod.ObjectDictionary, homing: HomingSettings) -> tuple[SdoWr
         _write(od, 0x6099, 2, homing.speed_zero, 'homing speed, search for zero'),
         _write(od, 0x609A, 0, homing.acceleration, 'homing acceleration'),
         _write(od, 0x6060, 0, MODE_HOMING, 'mode of operation: homing'))
+
+
+def position_limit_writes(od: cod.ObjectDictionary, low: int, high: int
+                          ) -> tuple[SdoWrite, SdoWrite]:
+    """Write the software position limits 0x607D sub 1 (min) and sub 2 (max), counts.
+
+    Raises
+    ------
+    DeviceFileError
+        ``low > high``, or an object is missing, not writable or the value out of range.
+    """
+    if low > high:
+        raise DeviceFileError(f'software position limits: min {low} > max {high} counts')
+    return (_write(od, 0x607D, 1, low, 'software position limit min (counts)'),
+            _write(od, 0x607D, 2, high, 'software position limit max (counts)'))
 
 
 def mode_writes(od: cod.ObjectDictionary, mode: int) -> tuple[SdoWrite, SdoRead]:
