@@ -18,7 +18,18 @@ node, and measures
   process on udp_multicast, as hardware would be), and from the command's reception by
   the bridge's middleware (message info) to that RPDO;
 - **frames per second** on the bus against the ~8,000 frames/s of a 1 Mbit/s bus, and
-  the bus load from worst-case frame lengths.
+  the bus load from worst-case frame lengths;
+- **boot** (``--boot``, on by default): three simulated drives at their factory defaults,
+  from ``BridgeMaster.start()`` (NMT reset communication of every drive) until
+  ``wait_for_boot`` says all are configured and started, the first TPDO of all three
+  drives, each drive's own ``boot_duration`` and its SDO transfers; ``--boots`` boots
+  (default 10) in one process on the ``virtual`` bus and across processes on
+  ``udp_multicast`` (a fresh simulator process per boot, as a power-on);
+- **bus load of the PDO layout** (``--bus-load``, on by default): frames/s measured with
+  three drives streaming at 500 Hz and 1 kHz, for the default layout (RPDO1 6 bytes,
+  TPDO1 8 bytes: 7 frames per SYNC) and the old one (RPDO1 + TPDO1 + TPDO2, 6 bytes each:
+  10 frames) in the same run, and the worst-case load in % of 1 Mbit/s with bit stuffing
+  (:func:`~canfield_ros.bridge_master.frame_bits`), heartbeats included.
 
 Usage (udp_multicast and ``--ros`` only inside a private network namespace)::
 
@@ -26,6 +37,8 @@ Usage (udp_multicast and ``--ros`` only inside a private network namespace)::
         CANFIELD_NETNS=1 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \\
         .venv/bin/python scripts/bench_can.py --ros'
     .venv/bin/python scripts/bench_can.py --cycles 2000 --no-multiprocess   # quick look
+    unshare -rn sh -c 'ip link set lo up; ip route add 224.0.0.0/4 dev lo; \\
+        CANFIELD_NETNS=1 .venv/bin/python scripts/bench_can.py --only-boot-and-load'
 """
 from __future__ import annotations
 
@@ -48,6 +61,8 @@ sys.path.insert(0, str(REPO))
 
 from canfield_ros.bridge_master import BridgeMaster, DriveConfig, frame_bits  # noqa: E402
 from canfield_ros.canopen_protocol import MotorUnits  # noqa: E402
+from canfield_ros.drive_description import (DEFAULT_PDO_LAYOUT, PdoLayout,  # noqa: E402
+                                            simulated_drive_object_dictionary)
 from canfield_ros.drive_sim import DriveSimulator  # noqa: E402
 from canfield_ros.setpoint_stream import MotionLimits  # noqa: E402
 
@@ -55,6 +70,12 @@ UNITS = MotorUnits(1048576, 100.0, 1, 0.0)  # config/drives.yaml
 DRIVES = [DriveConfig(node, UNITS) for node in (1, 2, 3)]
 FRAME_BUDGET = 8000       # frames/s of a 1 Mbit/s bus with 8-byte frames, roughly
 BITRATE = 1_000_000
+#: The layout before issue 10: TPDO1 statusword + position, TPDO2 velocity + torque.
+OLD_PDO_LAYOUT = PdoLayout.from_strings([['0x6040', '0x607A']],
+                                        [['0x6041', '0x6064'], ['0x606C', '0x6077']])
+BOOT_TARGET = 0.5         # s, three drives from reset to all operational (issue 10)
+BUS_LOAD_TARGET = 80.0    # % of 1 Mbit/s at 1 kHz with three drives, worst case (issue 10)
+HEARTBEAT_PERIOD = 0.1    # config/drives.yaml: drives' and master's heartbeat period [s]
 
 # A SYNC listener for another process: records SYNC arrival times on udp_multicast.
 LISTENER = textwrap.dedent('''
@@ -89,6 +110,18 @@ SIMULATOR = textwrap.dedent('''
 ''')
 
 
+#: A simulator process for the boot benchmark: factory defaults at start (a power-on),
+#: stopped when its stdin closes.
+BOOT_SIMULATOR = textwrap.dedent('''
+    import sys
+    from canfield_ros.drive_sim import DriveSimulator
+    sim = DriveSimulator(interface='udp_multicast', channel=sys.argv[1]).start()
+    print('ready', flush=True)
+    sys.stdin.read()
+    sim.stop()
+''')
+
+
 def jitter_stats(intervals: np.ndarray, period: float) -> dict[str, float]:
     """p50/p99/max of |interval − period| in ms."""
     deviation = np.abs(np.asarray(intervals) - period) * 1e3
@@ -102,10 +135,12 @@ SYNC_PRIORITY = 0  # --sync-priority: the bridge's sync_thread_priority
 
 
 def make_master(interface: str, channel: str, period: float,
-                max_acceleration: float = 10.0) -> BridgeMaster:
+                max_acceleration: float = 10.0,
+                pdo_layout: PdoLayout = DEFAULT_PDO_LAYOUT) -> BridgeMaster:
     return BridgeMaster(interface=interface, channel=channel, bitrate=BITRATE, drives=DRIVES,
                         limits=MotionLimits.uniform(0.35, 3.05, 2.0, max_acceleration),
-                        sync_period=period, sync_priority=SYNC_PRIORITY)
+                        sync_period=period, sync_priority=SYNC_PRIORITY,
+                        pdo_layout=pdo_layout)
 
 
 def scheduling_label(master: BridgeMaster) -> str:
@@ -115,10 +150,11 @@ def scheduling_label(master: BridgeMaster) -> str:
 
 
 def exercise(master: BridgeMaster, cycles: int, period: float, rng: np.random.Generator
-             ) -> tuple[float, int]:
+             ) -> tuple[float, int, int, int]:
     """Enable, then keep streaming while submitting new targets at random times.
 
-    Returns the wall time of the measurement and the frames counted in it.
+    Returns the wall time of the measurement, the frames (sent and received), the SYNC
+    cycles sent and the worst-case bits (:meth:`BridgeMaster.traffic_bits`) counted in it.
     """
     outcome = master.enable(timeout=5.0)
     if not outcome.success:
@@ -127,14 +163,16 @@ def exercise(master: BridgeMaster, cycles: int, period: float, rng: np.random.Ge
     master.reset_statistics()
     start = time.monotonic()
     before = master.bus_snapshot()
+    bits_before = sum(master.traffic_bits())
     end = start + cycles * period
     while time.monotonic() < end:
         # Commands land at random phases of the SYNC cycle (for the latency figure).
         time.sleep(rng.uniform(0.02, 0.06))
         master.submit_target(rng.uniform(1.5, 2.5, 3))
     after = master.bus_snapshot()
+    bits = sum(master.traffic_bits()) - bits_before
     frames = (after.frames_tx - before.frames_tx) + (after.frames_rx - before.frames_rx)
-    return time.monotonic() - start, frames
+    return time.monotonic() - start, frames, after.sync_cycles - before.sync_cycles, bits
 
 
 def lone_thread_floor(rate: float, cycles: int) -> dict:
@@ -207,7 +245,7 @@ def run_in_process(rate: float, cycles: int, rng: np.random.Generator) -> dict:
     master.start()
     try:
         time.sleep(0.3)
-        elapsed, frames = exercise(master, cycles, period, rng)
+        elapsed, frames, _, _ = exercise(master, cycles, period, rng)
         result = master_figures(master, 'one process, virtual', rate, elapsed, frames)
     finally:
         master.stop()
@@ -234,7 +272,7 @@ def run_multiprocess(rate: float, cycles: int, rng: np.random.Generator) -> dict
         master.start()
         try:
             time.sleep(0.5)
-            elapsed, frames = exercise(master, cycles, period, rng)
+            elapsed, frames, _, _ = exercise(master, cycles, period, rng)
             result = master_figures(master, 'processes, udp_multicast', rate, elapsed, frames)
         finally:
             master.stop()
@@ -248,6 +286,154 @@ def run_multiprocess(rate: float, cycles: int, rng: np.random.Generator) -> dict
     return result
 
 
+def boot_once(master: BridgeMaster, timeout: float = 10.0) -> dict:
+    """Start ``master`` (its drives at factory defaults) and time their boot.
+
+    ``all``: ``start()`` (bus opened, NMT reset communication of every drive) until
+    ``wait_for_boot`` returns True, i.e. every drive configured over SDO and NMT started
+    (``wait_for_boot`` polls every 5 ms). ``tpdo``: until the master has a TPDO from all
+    three drives, the proof that they are operational (up to one SYNC period later).
+    ``drives``: each drive's own ``boot_duration`` (NMT reset to NMT start) and
+    ``transfers`` its SDO transfers.
+    """
+    start = time.monotonic()
+    master.start()
+    if not master.wait_for_boot(timeout):
+        failed = [f'node {d.node_id}: {d.boot_state} {d.boot_message}'
+                  for d in master.drive_snapshots()]
+        raise RuntimeError(f'boot failed or took over {timeout} s: {failed}')
+    booted = time.monotonic() - start
+    while any(d.position_counts is None for d in master.drive_snapshots()):
+        if time.monotonic() - start > timeout:
+            raise RuntimeError('no TPDO from every drive after the boot')
+        time.sleep(0.0005)
+    tpdo = time.monotonic() - start
+    snapshots = master.drive_snapshots()
+    return {'all': booted, 'tpdo': tpdo, 'drives': [d.boot_duration for d in snapshots],
+            'transfers': [d.boot_transfers for d in snapshots]}
+
+
+def run_boot_in_process(boots: int) -> list[dict]:
+    """``boots`` boots of three fresh simulated drives, all in this process (virtual)."""
+    results = []
+    for _ in range(boots):
+        channel = f'boot-{uuid.uuid4().hex[:8]}'
+        sim = DriveSimulator(interface='virtual', channel=channel).start()
+        master = make_master('virtual', channel, 0.01)
+        try:
+            results.append(boot_once(master))
+        finally:
+            master.stop()
+            sim.stop()
+    return results
+
+
+def run_boot_multiprocess(boots: int) -> list[dict]:
+    """``boots`` boots across processes (udp_multicast), a fresh simulator process each."""
+    results = []
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    for _ in range(boots):
+        channel = f'boot-{uuid.uuid4().hex[:8]}'
+        sim = subprocess.Popen([sys.executable, '-c', BOOT_SIMULATOR, channel],
+                               stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                               env=env)
+        try:
+            if sim.stdout.readline().strip() != 'ready':
+                raise RuntimeError('the simulator process did not start')
+            master = make_master('udp_multicast', channel, 0.01)
+            try:
+                results.append(boot_once(master))
+            finally:
+                master.stop()
+        finally:
+            sim.stdin.close()
+            sim.wait(timeout=30)
+    return results
+
+
+def print_boot(setup: str, results: list[dict]) -> None:
+    def stats(values) -> str:
+        values = np.asarray(values, dtype=float) * 1e3
+        return f'median {np.median(values):6.1f} ms, max {values.max():6.1f} ms'
+    drives = [t for r in results for t in r['drives']]
+    transfers = sorted({tuple(r['transfers']) for r in results})
+    verdict = 'met' if max(r['all'] for r in results) <= BOOT_TARGET else 'NOT met (max)'
+    print(f'{setup}, {len(results)} boots of three drives from factory defaults:')
+    print(f'  start() -> wait_for_boot True (all configured, NMT started): '
+          f'{stats([r["all"] for r in results])}  [target <= {BOOT_TARGET * 1e3:.0f} ms: '
+          f'{verdict}]')
+    print(f'  start() -> a TPDO from every drive (operational):             '
+          f'{stats([r["tpdo"] for r in results])}')
+    print(f'  per drive boot_duration (NMT reset -> NMT start):             {stats(drives)}')
+    print(f'  SDO transfers per drive: {", ".join(str(list(t)) for t in transfers)} '
+          f'(total {sum(transfers[0])} per boot of three)')
+
+
+def layout_bits(layout: PdoLayout) -> tuple[int, int, int]:
+    """(frames per SYNC cycle with three drives, worst-case bits per cycle, worst-case
+    heartbeat bits per second) of ``layout`` on the simulated drive."""
+    rpdos, tpdos = layout.mappings(simulated_drive_object_dictionary(1))
+    frames = 1 + 3 * (len(rpdos) + len(tpdos))
+    bits = frame_bits(0) + 3 * sum(frame_bits(m.length) for m in (*rpdos, *tpdos))
+    heartbeats = 4 * frame_bits(1) / HEARTBEAT_PERIOD   # three drives and the master
+    return frames, bits, round(heartbeats)
+
+
+def run_bus_load(rate: float, layout: PdoLayout, cycles: int, rng: np.random.Generator
+                 ) -> dict:
+    """Three simulated drives streaming with ``layout``, one process (virtual): frames/s
+    and worst-case bits/s the master counted (sent and received)."""
+    period = 1.0 / rate
+    channel = f'load-{uuid.uuid4().hex[:8]}'
+    sim = DriveSimulator(interface='virtual', channel=channel).start()
+    master = make_master('virtual', channel, period, pdo_layout=layout)
+    master.start()
+    try:
+        if not master.wait_for_boot(10.0):
+            raise RuntimeError('boot failed before the bus-load run')
+        time.sleep(0.3)
+        elapsed, frames, sent, bits = exercise(master, cycles, period, rng)
+    finally:
+        master.stop()
+        sim.stop()
+    return {'rate': rate, 'frames_per_s': frames / elapsed, 'bits_per_s': bits / elapsed,
+            'frames_per_cycle': frames / max(sent, 1), 'sent_fraction': sent / (elapsed * rate)}
+
+
+def print_bus_load(cycles: int, rng: np.random.Generator) -> None:
+    layouts = (('default: RPDO1 6 B, TPDO1 8 B', DEFAULT_PDO_LAYOUT),
+               ('old: RPDO1, TPDO1, TPDO2 6 B each', OLD_PDO_LAYOUT))
+    print(f'\nBus load, three drives streaming (one process, virtual bus, {cycles} SYNC '
+          'cycles per run); worst case = every frame at its longest with bit stuffing '
+          '(bridge_master.frame_bits: SYNC 0 B = 55 bits, 6 B = 115, 8 B = 135), plus the '
+          f'heartbeats of three drives and the master every {HEARTBEAT_PERIOD * 1e3:.0f} ms')
+    header = (f'{"layout":<36}{"rate":>7}{"frames/cycle":>14}{"worst bits/cycle":>18}'
+              f'{"worst load":>12}{"meas. frames/s":>16}{"nominal":>9}{"meas. frames/cyc":>18}'
+              f'{"meas. load":>12}{"SYNC sent":>11}')
+    print(header)
+    print('-' * len(header))
+    worst = {}
+    for name, layout in layouts:
+        per_cycle_frames, per_cycle_bits, heartbeat_bits = layout_bits(layout)
+        for rate in (500.0, 1000.0):
+            load = 100 * (rate * per_cycle_bits + heartbeat_bits) / BITRATE
+            worst[(name, rate)] = load
+            r = run_bus_load(rate, layout, cycles, rng)
+            nominal = rate * per_cycle_frames + 4 / HEARTBEAT_PERIOD
+            print(f'{name:<36}{rate:>6.0f}H{per_cycle_frames:>14}{per_cycle_bits:>18}'
+                  f'{load:>11.1f}%{r["frames_per_s"]:>16.0f}{nominal:>9.0f}'
+                  f'{r["frames_per_cycle"]:>18.2f}{100 * r["bits_per_s"] / BITRATE:>11.1f}%'
+                  f'{100 * r["sent_fraction"]:>10.0f}%')
+    new, old = worst[(layouts[0][0], 1000.0)], worst[(layouts[1][0], 1000.0)]
+    print(f'Worst case at 1 kHz: default layout {new:.1f} % of 1 Mbit/s [target <= '
+          f'{BUS_LOAD_TARGET:.0f} %: {"met" if new <= BUS_LOAD_TARGET else "NOT met"}], old '
+          f'layout (baseline) {old:.1f} %; ratio {new / old:.2f}. Without heartbeats: '
+          f'{100 * 1000 * layout_bits(DEFAULT_PDO_LAYOUT)[1] / BITRATE:.1f} % / '
+          f'{100 * 1000 * layout_bits(OLD_PDO_LAYOUT)[1] / BITRATE:.1f} %.')
+    print('meas.: frames and worst-case bits the master sent and received, per second of '
+          'the run; "SYNC sent": SYNC cycles sent / cycles due (the rest were missed).')
+
+
 def rpdo_angle(msg) -> float:
     """Target position of an RPDO1 frame, rad."""
     return int.from_bytes(msg.data[2:6], 'little', signed=True) * UNITS.radians_per_count
@@ -255,7 +441,6 @@ def rpdo_angle(msg) -> float:
 
 def run_ros_latency(rate: float, commands: int, rng: np.random.Generator) -> dict:
     """joint_command published by another node → first RPDO carrying it, on the bus."""
-    import can
     import rclpy
     from rclpy.context import Context
     from canfield_ros.runner import ServiceWorkerExecutor
@@ -350,6 +535,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--ros-commands', type=int, default=400,
                         help='joint_command messages per --ros rate (default 400)')
     parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--boots', type=int, default=10,
+                        help='boots of three drives per setup for the boot figures (default 10)')
+    parser.add_argument('--no-boot', action='store_true', help='skip the boot benchmark')
+    parser.add_argument('--no-bus-load', action='store_true',
+                        help='skip the bus load of the default and the old PDO layout')
+    parser.add_argument('--bus-load-cycles', type=int, default=5000,
+                        help='SYNC cycles per bus-load run (default 5000)')
+    parser.add_argument('--only-boot-and-load', action='store_true',
+                        help='only the boot and bus-load figures (no SYNC jitter runs)')
     parser.add_argument('--sync-priority', type=int, default=0, choices=range(0, 100),
                         metavar='0..99',
                         help="the bridge's sync_thread_priority: 0 = normal scheduling, "
@@ -362,6 +556,15 @@ def main(argv: list[str] | None = None) -> int:
         parser.error('udp_multicast and ROS runs must run inside the private network '
                      'namespace (see the usage above), or pass --no-multiprocess')
     rng = np.random.default_rng(args.seed)
+    if not args.no_boot:
+        print_boot('one process, virtual bus', run_boot_in_process(args.boots))
+        if not args.no_multiprocess:
+            print_boot('across processes, udp_multicast (simulator in its own process)',
+                       run_boot_multiprocess(args.boots))
+    if not args.no_bus_load:
+        print_bus_load(args.bus_load_cycles, rng)
+    if args.only_boot_and_load:
+        return 0
     results = []
     for rate in args.rates:
         results += [lone_thread_floor(rate, args.cycles), run_in_process(rate, args.cycles, rng)]
@@ -369,7 +572,7 @@ def main(argv: list[str] | None = None) -> int:
         results += [run_multiprocess(rate, args.cycles, rng)
                     for rate in args.multiprocess_rates]
 
-    per_cycle_bits = frame_bits(0) + 3 * (frame_bits(6) * 3)
+    per_cycle_frames, per_cycle_bits, heartbeat_bits = layout_bits(DEFAULT_PDO_LAYOUT)
     print(f'\nSYNC jitter = |SYNC interval - period| (ms), {args.cycles} cycles per run, '
           'three simulated drives, a trajectory streaming; sync_thread_priority '
           f'{args.sync_priority}')
@@ -390,9 +593,10 @@ def main(argv: list[str] | None = None) -> int:
     print('floor: a thread of this process that only sleeps and spins to the same schedule '
           '(at most 10 s); its "missed" are wake-ups half a period late or later, what the '
           'machine alone costs.')
-    print(f'Frames per SYNC cycle: 1 SYNC + 3 RPDO1 + 3 TPDO1 + 3 TPDO2 = 10 '
-          f'(+ heartbeats); worst-case {per_cycle_bits} bits, i.e. '
-          f'{per_cycle_bits * 1000 / BITRATE * 100:.0f} % of 1 Mbit/s at 1 kHz.')
+    print(f'Frames per SYNC cycle (default layout): 1 SYNC + 3 RPDO1 + 3 TPDO1 = '
+          f'{per_cycle_frames} (+ heartbeats); worst-case {per_cycle_bits} bits, i.e. '
+          f'{(per_cycle_bits * 1000 + heartbeat_bits) / BITRATE * 100:.1f} % of 1 Mbit/s '
+          'at 1 kHz with the heartbeats.')
     if args.ros:
         for rate in (100.0, 1000.0):
             r = run_ros_latency(rate, args.ros_commands, rng)

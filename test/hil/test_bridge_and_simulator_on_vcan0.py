@@ -16,9 +16,13 @@ them only through ROS (rclpy in this process) and reads the bus only through the
 3. a *silent* blockage of motor 3 while it moves: no EMCY, but the bridge's following
    error check turns ``motor3`` ERROR;
 4. SIGINT to both processes: the bridge halts, then disables, and both exit with 0;
-5. the candump log of the run: SYNC every ~10 ms, RPDO1/TPDO1/TPDO2 of the CiA 402
-   default mapping with their byte layout, heartbeats of the drives and of the master
+5. the candump log of the run: SYNC every ~10 ms, RPDO1/TPDO1 of the default PDO layout
+   (config/can_bridge.yaml: RPDO1 controlword + target, TPDO1 statusword + position +
+   torque, no TPDO2) with their byte layout, heartbeats of the drives and of the master
    (127), the EMCY frame, and the shutdown sequence.
+
+The drives start from their factory defaults; the bridge configures them over SDO at
+start-up. That boot, frame by frame, is checked by ``test_drive_boot_on_vcan0.py``.
 
 Runs in the HIL tier (``scripts/hil_tier.sh``: a UML guest, or a private netns with its
 own vcan0). The guest has one CPU: timing assertions are deliberately loose.
@@ -54,16 +58,18 @@ OK, WARN, ERROR, STALE = 0, 1, 2, 3
 #: master heartbeat (0x1016, config/drives.yaml) took that for a lost master (EMCY
 #: 0x8130, fault), and the bridge's 2 s state_change_timeout can run out during a
 #: recover. The heartbeat-loss reaction itself is tested in-process and over
-#: udp_multicast (test/test_can_bridge*.py).
+#: udp_multicast (test/test_can_bridge*.py). The bridge writes the consumer time into the
+#: drives at boot (0x1016). Its SDO and boot-up time-outs are widened for the same reason:
+#: a stall during the boot then makes the bridge wait, not retry or give up.
 MASTER_HEARTBEAT_TIMEOUT_MS = 2000
 HIL_PARAMETERS = f"""\
 # test/hil/test_bridge_and_simulator_on_vcan0.py: timing tolerances for the UML guest
-/**:
-  ros__parameters:
-    master_heartbeat_timeout_ms: {MASTER_HEARTBEAT_TIMEOUT_MS}
 /**/can_bridge:
   ros__parameters:
+    master_heartbeat_timeout_ms: {MASTER_HEARTBEAT_TIMEOUT_MS}
     state_change_timeout: 6.0
+    sdo_timeout: 5.0
+    boot_timeout: 10.0
 """
 #: Process start-up in the UML guest (one CPU, imports ~3.5x slower than on the host).
 STARTUP_TIMEOUT = 40.0
@@ -93,19 +99,36 @@ def to_theta(counts: int) -> float:
 
 
 class Profile:
-    """θ(t) = θ0 + A·(1 − cos(2π t / T)) / 2 per motor: rest to rest, smooth."""
+    """θ(t) = θ0 + A·(1 − cos(2π t / T)) / 2 per motor, rest to rest and smooth, held at
+    θ0 + A for ``dwell`` s at its middle.
 
-    def __init__(self, start: np.ndarray, amplitude: np.ndarray, duration: float) -> None:
-        self.start, self.amplitude, self.duration = start, amplitude, duration
+    The hold makes "the extremes are reached" independent of how far the starved guest's
+    setpoint stream lags the plan (up to ~1.3 s seen): without it, a lagging stream turned
+    back before the extreme. ``duration`` is the total, hold included.
+    """
+
+    def __init__(self, start: np.ndarray, amplitude: np.ndarray, duration: float,
+                 dwell: float = 0.0) -> None:
+        self.start, self.amplitude = start, amplitude
+        self.rise = duration / 2          # time to the extreme
+        self.dwell = dwell
+        self.duration = duration + dwell
+
+    def _phase(self, t: float) -> float:
+        t = min(max(t, 0.0), self.duration)
+        if t <= self.rise:
+            return t
+        return self.rise if t <= self.rise + self.dwell else t - self.dwell
 
     def position(self, t: float) -> np.ndarray:
-        t = min(max(t, 0.0), self.duration)
-        return self.start + self.amplitude * (1 - math.cos(2 * math.pi * t / self.duration)) / 2
+        return self.start + self.amplitude * (1 - math.cos(math.pi * self._phase(t)
+                                                           / self.rise)) / 2
 
     def velocity(self, t: float) -> np.ndarray:
-        t = min(max(t, 0.0), self.duration)
-        w = 2 * math.pi / self.duration
-        return self.amplitude * w * math.sin(w * t) / 2
+        if self.rise < t <= self.rise + self.dwell:
+            return np.zeros_like(self.amplitude)
+        w = math.pi / self.rise
+        return self.amplitude * w * math.sin(w * self._phase(t)) / 2
 
 
 def test_bridge_and_simulator_on_vcan0(can_channel, candump_records, python_process,
@@ -288,8 +311,10 @@ def test_bridge_and_simulator_on_vcan0(can_channel, candump_records, python_proc
         # Both run with the bus and timing the command line and files asked for.
         bus = {'can_interface': 'socketcan', 'can_channel': can_channel}
         for node, wanted in (
-                ('drive_sim', {**bus, 'master_heartbeat_timeout_ms': MASTER_HEARTBEAT_TIMEOUT_MS}),
-                ('can_bridge', {**bus, 'state_change_timeout': 6.0})):
+                ('drive_sim', bus),
+                ('can_bridge', {**bus, 'master_heartbeat_timeout_ms': MASTER_HEARTBEAT_TIMEOUT_MS,
+                                'state_change_timeout': 6.0, 'sdo_timeout': 5.0,
+                                'boot_timeout': 10.0})):
             answer = call(get_parameters[node], GetParameters.Request(names=list(wanted)), 'get')
             values = dict(zip(wanted, map(parameter_value_to_python, answer.values)))
             assert values == wanted, f'{node} runs with {values}'
@@ -299,7 +324,7 @@ def test_bridge_and_simulator_on_vcan0(can_channel, candump_records, python_proc
         trigger('enable')
         marks['enabled'] = time.time()
         spin_until(lambda: levels() == [OK, OK, OK], 5.0, 'all motors OK after enable')
-        profile = Profile(home, np.array([-0.4, 0.4, 0.25]), duration=3.0)
+        profile = Profile(home, np.array([-0.4, 0.4, 0.25]), duration=3.0, dwell=1.5)
         samples = np.arange(0.0, profile.duration + 1e-9, 0.1)
         start = publish([(t, profile.position(t), profile.velocity(t)) for t in samples],
                         start_in=0.5)
@@ -413,14 +438,15 @@ def check_follows(profile: Profile, run: list[tuple[float, np.ndarray]],
             f'(planned at t: {profile.position(t)})')
     times = np.array([t for t, _ in during])
     positions = np.array([p for _, p in during])
-    extreme = profile.start + profile.amplitude    # the plan is there at duration / 2
+    extreme = profile.start + profile.amplitude    # the plan holds it from rise to rise + dwell
     k = np.argmax(positions * np.sign(profile.amplitude), axis=0)
     reached = positions[k, range(3)]
     np.testing.assert_allclose(reached, extreme, atol=tolerance,
                                err_msg='the extremes of the trajectory were not reached')
-    lag = times[k] - profile.duration / 2
-    assert np.all((lag >= -max_lead) & (lag <= max_lag)), (
-        f'extremes reached at t = {times[k]} s, planned at {profile.duration / 2} s')
+    lag = times[k] - profile.rise
+    assert np.all((lag >= -max_lead) & (lag <= profile.dwell + max_lag)), (
+        f'extremes reached at t = {times[k]} s, planned from {profile.rise} s to '
+        f'{profile.rise + profile.dwell} s')
 
 
 def check_candump(frames, marks: dict[str, float]) -> None:
@@ -453,15 +479,14 @@ def check_candump(frames, marks: dict[str, float]) -> None:
         words = [struct.unpack('<Hi', f.data) for f in rpdo]
         enabled = [target for word, target in words if word == 0x000F]
         assert enabled, f'node {node}: no RPDO1 with controlword 0x000F (enable operation)'
-        # TPDO1 0x180+n: statusword u16, position actual i32; TPDO2 0x280+n: velocity
-        # actual i32, torque actual i16 -- 6 bytes each, one per SYNC.
+        # TPDO1 0x180+n: statusword u16, position actual i32, torque actual i16 -- 8 bytes,
+        # one per SYNC. No TPDO2: velocity is not in the default layout.
         tpdo1 = of(0x180 + node, marks['up'], marks['sigint'])
-        tpdo2 = of(0x280 + node, marks['up'], marks['sigint'])
-        for name, pdos in (('TPDO1', tpdo1), ('TPDO2', tpdo2)):
-            assert len(pdos) >= 0.5 * len(syncs), \
-                f'node {node}: {len(pdos)} {name} for {len(syncs)} SYNC'
-            assert all(len(f.data) == 6 for f in pdos), f'node {node}: {name} length'
-        status_position = [struct.unpack('<Hi', f.data) for f in tpdo1]
+        assert len(tpdo1) >= 0.5 * len(syncs), \
+            f'node {node}: {len(tpdo1)} TPDO1 for {len(syncs)} SYNC'
+        assert all(len(f.data) == 8 for f in tpdo1), f'node {node}: TPDO1 length'
+        assert not of(0x280 + node), f'node {node}: TPDO2 sent, the layout has none'
+        status_position = [struct.unpack('<Hih', f.data)[:2] for f in tpdo1]
         assert any(sw & 0x6F == 0x27 for sw, _ in status_position), \
             f'node {node}: no TPDO1 statusword in OPERATION ENABLED'
         # Heartbeat 0x700+n: one byte, 0x05 operational once started.
@@ -474,7 +499,7 @@ def check_candump(frames, marks: dict[str, float]) -> None:
     follow = (marks['enabled'], marks['followed'])
     for node, sign in ((1, -1), (2, +1)):
         targets = [struct.unpack('<Hi', f.data)[1] for f in of(0x200 + node, *follow)]
-        actual = [struct.unpack('<Hi', f.data)[1] for f in of(0x180 + node, *follow)]
+        actual = [struct.unpack('<Hih', f.data)[1] for f in of(0x180 + node, *follow)]
         for name, values in (('target', targets), ('position actual', actual)):
             swing = sign * (to_theta(max(values) if sign > 0 else min(values)) - 2.0)
             assert swing > 0.35, f'node {node}: {name} swings only {swing:.3f} rad'
@@ -484,11 +509,11 @@ def check_candump(frames, marks: dict[str, float]) -> None:
         first = [struct.unpack('<Hi', f.data) for f in of(0x200 + node, *follow)][0]
         assert abs(first[1] - to_counts(2.0)) <= 2, f'node {node}: first target {first}'
 
-    # Velocity and torque rise while moving (TPDO2), torque saturates when blocked.
-    velocities = [struct.unpack('<ih', f.data)[0] for f in of(0x281, *follow)]
-    assert max(abs(v) for v in velocities) > 0.3 * COUNTS_PER_RAD, 'TPDO2 velocity stays ~0'
-    blocked_torque = [struct.unpack('<ih', f.data)[1]
-                      for f in of(0x283, marks['blockage_silent'] + 0.3, marks['sigint'])]
+    # Torque actual (TPDO1 bytes 6-7) rises while moving, saturates when blocked.
+    torques = [struct.unpack('<Hih', f.data)[2] for f in of(0x181, *follow)]
+    assert max(abs(t) for t in torques) > 20, f'TPDO1 torque stays ~0 while moving: {torques[-5:]}'
+    blocked_torque = [struct.unpack('<Hih', f.data)[2]
+                      for f in of(0x183, marks['blockage_silent'] + 0.3, marks['sigint'])]
     assert blocked_torque and max(abs(t) for t in blocked_torque) >= 1000, \
         f'motor 3 torque while silently blocked: {blocked_torque[-5:]}'
 
@@ -502,17 +527,17 @@ def check_candump(frames, marks: dict[str, float]) -> None:
     emcy2 = of(0x082, marks['blockage_reported'], marks['recovered'])
     assert any(len(f.data) == 8 and f.data[:2] == b'\x21\x71' for f in emcy2), \
         f'no EMCY 0x7121 from node 2: {[f.data.hex() for f in emcy2]}'
-    faulted = [sw for sw, _ in (struct.unpack('<Hi', f.data) for f in
+    faulted = [sw for sw, _, _ in (struct.unpack('<Hih', f.data) for f in
                                 of(0x182, marks['blockage_reported'], marks['recovered']))]
     assert any(sw & 0x4F == 0x08 for sw in faulted), 'node 2 TPDO1 never showed FAULT'
     # Jammed before it reported: from the EMCY on, position actual does not change.
     emcy_time = next(f.timestamp for f in emcy2 if f.data[:2] == b'\x21\x71')
-    frozen = {struct.unpack('<Hi', f.data)[1]
+    frozen = {struct.unpack('<Hih', f.data)[1]
               for f in of(0x182, emcy_time, marks['blockage_cleared'])}
     assert len(frozen) == 1, f'node 2 moved while blocked: {sorted(frozen)[:5]}...'
     # Silent blockage: no EMCY from node 3 at all, the drive stays OPERATION ENABLED.
     assert not of(0x083, marks['blockage_silent']), 'silent blockage sent an EMCY'
-    silent = [struct.unpack('<Hi', f.data)[0] for f in
+    silent = [struct.unpack('<Hih', f.data)[0] for f in
               of(0x183, marks['blockage_silent'], marks['sigint'])]
     assert silent and all(sw & 0x6F == 0x27 for sw in silent), \
         f'node 3 left OPERATION ENABLED: {sorted({hex(s) for s in silent})}'
