@@ -987,6 +987,11 @@ class BridgeMaster:
                         drive.dropped_out = ('rebooted while enabled (power loss?): '
                                              'reconfigured, call recover')
                     drive.wanted = drive.reached = False
+                    # Not configured from this instant (its boot starts below, outside the
+                    # lock): an enable meanwhile must wait for the boot, not NMT-start it
+                    # or take its last statusword from before the reboot.
+                    drive.boot_state = 'booting'
+                    drive.statusword = drive.cia402_state = None
         if booted and not expected:
             self._logger.warning(f'{JOINT_NAMES[drive.motor]} (node {drive.config.node_id}) '
                                  'booted (power loss or reset): configuring it again; '

@@ -551,6 +551,52 @@ def test_drive_rebooted_while_moving_is_reconfigured_before_it_is_enabled(make_r
                5.0, 'every drive at the new target')
 
 
+def test_enable_right_after_a_reboot_waits_for_its_boot(make_rig, monkeypatch):
+    """An enable that arrives between a drive's boot-up frame and the start of its boot
+    must not NMT-start (and enable) the unconfigured drive: it waits for the boot."""
+    rig = make_rig()
+    rig.boot()
+    rig.enable()
+    master = rig.master
+    gate, entered = threading.Event(), threading.Event()
+    original = master._start_boot
+
+    def held_boot(d: Any, reason: str) -> None:
+        if reason == 'the drive rebooted' and not gate.is_set():
+            entered.set()          # the boot-up is in, the boot not started yet
+            gate.wait(5.0)
+        original(d, reason)
+    monkeypatch.setattr(master, '_start_boot', held_boot)
+    mark = len(rig.recorder)
+    rig.sim.drive(2).reboot()
+    wait_until(entered.is_set, 3.0, 'the boot-up of node 2 handled')
+    outcomes: list[Any] = []
+
+    def enable() -> None:
+        outcome = master.enable(5.0)
+        # What holds when the enable answers.
+        outcomes.append((outcome, rig.sim.drive(2).state, rig.sim.drive(2).mode_of_operation))
+    enabling = threading.Thread(target=enable)
+    enabling.start()
+    rig.wait_cycles(5)              # the enable is being carried out meanwhile
+    assert rig.sim.drive(2).nmt_state is cp.NmtState.PRE_OPERATIONAL, \
+        'the rebooted, unconfigured drive was NMT-started'
+    assert not outcomes or not outcomes[0][0].success, \
+        f'enable answered while node 2 was rebooted and not configured: {outcomes}'
+    gate.set()
+    enabling.join(10.0)
+    assert outcomes, 'enable did not answer'
+    outcome, state, mode = outcomes[0]
+    assert outcome.success, outcome.message
+    assert state is cp.Cia402State.OPERATION_ENABLED and mode == 8
+    frames = rig.frames(mark)
+    reset = next(i for i, f in enumerate(frames) if is_nmt(f, NMT_RESET_COMMUNICATION, 2))
+    starts = [i for i, f in enumerate(frames) if is_nmt(f, NMT_START, 2)]
+    writes = [i for i, f in enumerate(frames) if f.arbitration_id == 0x602]
+    assert starts and reset < writes[0] and starts[0] > writes[-1], (reset, starts)
+    assert rig.snap(2).enabled and rig.snap(2).configured
+
+
 # ====================================================================== 4. PDO layouts
 A = ObjectAddress
 REMAPPED = PdoLayout(rpdos=((A(0x6040), A(0x607A)),),
