@@ -336,6 +336,48 @@ def test_boot_from_factory_defaults(make_rig):
     assert rig.master.bus_snapshot().bad_frames['unexpected_sdo'] == 0
 
 
+def test_dcf_values_and_extra_writes_follow_ours_in_order(make_rig, tmp_path):
+    """Node 2 from a DCF with stored values of vendor objects, plus extra writes (which
+    come last and win); node 3 with its identity check switched off (0) boots although it
+    reports another product code."""
+    od = dd.simulated_drive_object_dictionary()
+    od[0x2000].value = 2500
+    od[0x2001].value = 250
+    dcf = tmp_path / 'motor2.dcf'
+    canopen.export_od(od, str(dcf), doc_type='dcf')
+    extra = ((ObjectAddress(0x2001), 300), (ObjectAddress(0x2002), -1_000_000))
+    drives = [DriveConfig(1, UNITS),
+              DriveConfig(2, UNITS, device_file=str(dcf), extra_writes=extra),
+              DriveConfig(3, UNITS, expected_identity=(-1, 0, -1))]
+    rig = make_rig(drives=drives)
+    rig.sim.drive(3).override_identity(product_code=0xBAD)
+    mark = len(rig.recorder)
+    rig.boot()
+    drive = rig.sim.drive(2)
+    assert drive.object_value(0x2000) == 2500
+    assert drive.object_value(0x2001) == 300 and drive.object_value(0x2002) == -1_000_000
+    writes = [sdo_request(f)[1:] for f in rig.frames(mark)
+              if f.arbitration_id == 0x602 and sdo_request(f)[0] & 0xE0 == 0x20]
+    limits = writes.index((0x607D, 2))
+    assert writes[limits + 1:] == [(0x2000, 0), (0x2001, 0), (0x2001, 0), (0x2002, 0)]
+    assert rig.snap(3).configured
+    # The product code is not even read when not checked.
+    reads = [sdo_request(f)[1:] for f in rig.frames(mark)
+             if f.arbitration_id == 0x603 and sdo_request(f)[0] == 0x40]
+    assert (0x1018, 2) not in reads and (0x1018, 1) in reads
+
+
+def test_enable_during_the_start_up_boot_waits_for_it(make_rig):
+    rig = make_rig()
+    rig.master.start()
+    outcome = rig.master.enable(5.0)     # the drives are booting now
+    assert outcome.success, outcome.message
+    for node in NODES:
+        assert rig.snap(node).configured and rig.snap(node).enabled
+        assert rig.sim.drive(node).state is cp.Cia402State.OPERATION_ENABLED
+        assert rig.sim.drive(node).mode_of_operation == cp.MODE_CYCLIC_SYNCHRONOUS_POSITION
+
+
 # ====================================================================== 2. failure classes
 def _no_60c2_eds(path: Path) -> None:
     od = dd.simulated_drive_object_dictionary()
@@ -419,14 +461,14 @@ def test_boot_failure_is_reported_not_started_and_retried(make_rig, tmp_path, fa
     rig.master.start()
     assert not rig.master.wait_for_boot(5.0)
 
-    def assert_failed(stage: str) -> None:
+    def assert_failed(stage: str, since: int = 0) -> None:
         snap = rig.snap(FAULTY)
         assert snap.boot_state == 'error', (stage, snap.boot_state, snap.boot_message)
         for word in words:
             assert word in snap.boot_message, (stage, word, snap.boot_message)
         assert not snap.configured and snap.nmt_state is not cp.NmtState.OPERATIONAL
         assert rig.sim.drive(FAULTY).nmt_state is cp.NmtState.PRE_OPERATIONAL, stage
-        frames = rig.frames()
+        frames = rig.frames(since)
         assert not [f for f in frames if is_nmt(f, NMT_START, FAULTY) or is_nmt(f, NMT_START, 0)]
         assert not [f for f in frames if f.arbitration_id == 0x200 + FAULTY], \
             f'{stage}: RPDO sent to a drive that is not configured'
@@ -481,8 +523,23 @@ def test_boot_failure_is_reported_not_started_and_retried(make_rig, tmp_path, fa
     assert rig.sim.drive(FAULTY).object_value(0x6065) == WINDOW_COUNTS
     assert all(s.enabled for s in rig.master.drive_snapshots())
 
-    # Its next boot-up (power cycle while enabled): configured again without recover, and
-    # disabled until recovered.
+    if failure not in ('no_boot', 'file_lacks_object'):
+        # Configured and enabled, it reboots with the fault back: not started again, no
+        # RPDO to it after its new boot began.
+        inject(rig, eds)
+        resets = rig.nmt_count(NMT_RESET_COMMUNICATION, FAULTY)
+        rig.sim.drive(FAULTY).power_cycle(0.05)
+        wait_until(lambda: rig.nmt_count(NMT_RESET_COMMUNICATION, FAULTY) > resets, 3.0,
+                   'a boot after the power cycle')
+        wait_until(lambda: rig.snap(FAULTY).boot_state != 'booting', 5.0, 'the boot to end')
+        since = max(i for i, f in enumerate(rig.frames())
+                    if is_nmt(f, NMT_RESET_COMMUNICATION, FAULTY))
+        assert_failed('reboot while enabled, with the fault back', since)
+        assert rig.snap(FAULTY).dropped_out
+        clear(rig, eds)
+
+    # Fault cleared, its next boot-up (a power cycle): configured again without recover,
+    # and disabled (dropped out) until recovered.
     resets = rig.nmt_count(NMT_RESET_COMMUNICATION, FAULTY)
     rig.sim.drive(FAULTY).power_cycle(0.05)
     wait_until(lambda: rig.nmt_count(NMT_RESET_COMMUNICATION, FAULTY) > resets, 3.0,
