@@ -45,6 +45,7 @@ from __future__ import annotations
 import argparse
 import gc
 import json
+import logging
 import os
 import subprocess
 import sys
@@ -134,13 +135,20 @@ def jitter_stats(intervals: np.ndarray, period: float) -> dict[str, float]:
 SYNC_PRIORITY = 0  # --sync-priority: the bridge's sync_thread_priority
 
 
+#: Logger of the masters of the boot and bus-load runs: their missed-SYNC warnings are
+#: summarised in the tables ("SYNC sent"), errors still show.
+QUIET = logging.getLogger('bench_can.quiet_master')
+QUIET.setLevel(logging.ERROR)
+
+
 def make_master(interface: str, channel: str, period: float,
                 max_acceleration: float = 10.0,
-                pdo_layout: PdoLayout = DEFAULT_PDO_LAYOUT) -> BridgeMaster:
+                pdo_layout: PdoLayout = DEFAULT_PDO_LAYOUT,
+                logger: logging.Logger | None = None) -> BridgeMaster:
     return BridgeMaster(interface=interface, channel=channel, bitrate=BITRATE, drives=DRIVES,
                         limits=MotionLimits.uniform(0.35, 3.05, 2.0, max_acceleration),
                         sync_period=period, sync_priority=SYNC_PRIORITY,
-                        pdo_layout=pdo_layout)
+                        pdo_layout=pdo_layout, logger=logger)
 
 
 def scheduling_label(master: BridgeMaster) -> str:
@@ -319,7 +327,7 @@ def run_boot_in_process(boots: int) -> list[dict]:
     for _ in range(boots):
         channel = f'boot-{uuid.uuid4().hex[:8]}'
         sim = DriveSimulator(interface='virtual', channel=channel).start()
-        master = make_master('virtual', channel, 0.01)
+        master = make_master('virtual', channel, 0.01, logger=QUIET)
         try:
             results.append(boot_once(master))
         finally:
@@ -340,7 +348,7 @@ def run_boot_multiprocess(boots: int) -> list[dict]:
         try:
             if sim.stdout.readline().strip() != 'ready':
                 raise RuntimeError('the simulator process did not start')
-            master = make_master('udp_multicast', channel, 0.01)
+            master = make_master('udp_multicast', channel, 0.01, logger=QUIET)
             try:
                 results.append(boot_once(master))
             finally:
@@ -386,7 +394,7 @@ def run_bus_load(rate: float, layout: PdoLayout, cycles: int, rng: np.random.Gen
     period = 1.0 / rate
     channel = f'load-{uuid.uuid4().hex[:8]}'
     sim = DriveSimulator(interface='virtual', channel=channel).start()
-    master = make_master('virtual', channel, period, pdo_layout=layout)
+    master = make_master('virtual', channel, period, pdo_layout=layout, logger=QUIET)
     master.start()
     try:
         if not master.wait_for_boot(10.0):
