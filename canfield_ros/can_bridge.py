@@ -120,10 +120,16 @@ from canfield_ros.bridge_master import (BAD_FRAME_KINDS, BridgeMaster, BusSnapsh
                                         DriveConfig, DriveSnapshot)
 from canfield_ros.drive_description import (HomingSettings, ObjectAddress, PdoLayout,
                                             parse_sdo_write)
+from canfield_ros.cdr import read_joint_state, read_joint_trajectory
 from canfield_ros.ros_conversions import received_time_ns, summarize_values
 from canfield_ros.setpoint_stream import JOINT_NAMES, MAX_TRAJECTORY_POINTS, MotionLimits
 
 __all__ = ['CanBridgeNode', 'main', 'DEFAULT_PARAMETERS', 'diagnostic_level_for_drive']
+
+# Largest serialized command read at all: a point with 3 positions, 3 velocities, 3
+# accelerations and 3 efforts is 120 bytes; anything larger is refused unread.
+_MAX_TRAJECTORY_BYTES = 160 * MAX_TRAJECTORY_POINTS + 16_384
+_MAX_JOINT_COMMAND_BYTES = 4096
 
 #: Parameter defaults; equal to config/can_bridge.yaml, config/drives.yaml and the
 #: motor limits of config/geometry.yaml (test_can_bridge checks this).
@@ -527,9 +533,9 @@ class CanBridgeNode(Node):
                                                       DIAGNOSTICS_QOS)
         commands = MutuallyExclusiveCallbackGroup()
         self.create_subscription(JointTrajectory, 'joint_trajectory', self._on_trajectory,
-                                 TRAJECTORY_QOS, callback_group=commands)
+                                 TRAJECTORY_QOS, callback_group=commands, raw=True)
         self.create_subscription(JointState, 'joint_command', self._on_joint_command,
-                                 TRAJECTORY_QOS, callback_group=commands)
+                                 TRAJECTORY_QOS, callback_group=commands, raw=True)
         # Services wait for the SYNC thread; reentrant so they never hold up each other,
         # the command subscriptions or the diagnostics timer (main() runs them in worker
         # threads: ServiceWorkerExecutor).
@@ -631,14 +637,18 @@ class CanBridgeNode(Node):
 
     # Two-argument callbacks: rclpy passes the message info (reception time) as well, so
     # the command -> RPDO latency includes the wait for the executor.
-    def _on_joint_command(self, msg: JointState, info: Mapping[str, Any] | None) -> None:
+    # The command topics arrive serialized (raw subscriptions) and are read by canfield_ros.cdr:
+    # rclpy's own deserialization holds the GIL for the whole message (1 s for 10^5 points),
+    # which would stop the SYNC thread; cdr.py checks the size first and reads in bytecode.
+    def _on_joint_command(self, data: bytes, info: Mapping[str, Any] | None) -> None:
         received_at = self._received_at(info)
         try:
-            positions = np.asarray(msg.position, dtype=np.float64)
+            msg = read_joint_state(data, max_bytes=_MAX_JOINT_COMMAND_BYTES)
+            positions = msg.position
             if positions.shape != (3,):
-                raise ValueError(f'position must have 3 values, got {len(msg.position)}')
-            if msg.name:
-                positions = positions[self._order(msg.name)]
+                raise ValueError(f'position must have 3 values, got {positions.size}')
+            if msg.names:
+                positions = positions[self._order(msg.names)]
         except ValueError as error:
             self.master.count_rejected_command()
             self._reject('joint_command', str(error))
@@ -648,44 +658,38 @@ class CanBridgeNode(Node):
         except ValueError as error:  # counted by the master
             self._reject('joint_command', str(error))
 
-    def _on_trajectory(self, msg: JointTrajectory, info: Mapping[str, Any] | None) -> None:
+    def _on_trajectory(self, data: bytes, info: Mapping[str, Any] | None) -> None:
         received_at = self._received_at(info)
         try:
+            msg = read_joint_trajectory(data, max_points=MAX_TRAJECTORY_POINTS,
+                                        max_bytes=_MAX_TRAJECTORY_BYTES)
             order = self._order(msg.joint_names)
-            if not msg.points:
+            if not msg.positions:
                 self.master.hold()
                 return
-            if len(msg.points) > MAX_TRAJECTORY_POINTS:
-                # Refused before any per-point work: the cost of a message is bounded.
-                raise ValueError(f'{len(msg.points)} points: at most '
-                                 f'{MAX_TRAJECTORY_POINTS} per trajectory')
-            with_velocities = [len(p.velocities) for p in msg.points]
-            if any(n not in (0, 3) for n in with_velocities) or len(set(with_velocities)) > 1:
+            with_velocities = {v.size for v in msg.velocities}
+            if not with_velocities <= {0, 3} or len(with_velocities) > 1:
                 raise ValueError('velocities must be given for every point (3 values) or '
                                  'for none, got lengths '
-                                 f'{summarize_values(sorted(set(with_velocities)))}')
-            for k, point in enumerate(msg.points):
-                if len(point.positions) != 3:
-                    raise ValueError(f'point {k} has {len(point.positions)} positions, not 3')
-            times = [p.time_from_start.sec + p.time_from_start.nanosec * 1e-9
-                     for p in msg.points]
-            positions = np.array([p.positions for p in msg.points], dtype=np.float64)[:, order]
+                                 f'{summarize_values(sorted(with_velocities))}')
+            for k, point in enumerate(msg.positions):
+                if point.size != 3:
+                    raise ValueError(f'point {k} has {point.size} positions, not 3')
+            positions = np.vstack(msg.positions)[:, order]
             velocities = None
-            if with_velocities[0] == 3:
-                velocities = np.array([p.velocities for p in msg.points],
-                                      dtype=np.float64)[:, order]
+            if with_velocities == {3}:
+                velocities = np.vstack(msg.velocities)[:, order]
             start = None
-            stamp = msg.header.stamp
-            if stamp.sec != 0 or stamp.nanosec != 0:
+            if msg.stamp_sec != 0 or msg.stamp_nanosec != 0:
                 ros_now = self.get_clock().now().nanoseconds
-                offset = (stamp.sec * 1_000_000_000 + stamp.nanosec - ros_now) * 1e-9
+                offset = (msg.stamp_sec * 1_000_000_000 + msg.stamp_nanosec - ros_now) * 1e-9
                 start = time.monotonic() + offset
         except ValueError as error:
             self.master.count_rejected_command()
             self._reject('joint_trajectory', str(error))
             return
         try:
-            self.master.submit_trajectory(times, positions, velocities, start, received_at)
+            self.master.submit_trajectory(msg.times, positions, velocities, start, received_at)
         except ValueError as error:
             self._reject('joint_trajectory', str(error))
 

@@ -650,6 +650,59 @@ def test_bad_ros_commands_are_rejected_and_the_setpoint_held(harness):
     h.wait_for(lambda: np.allclose(h.setpoint(), [2.1, 2.0, 2.3], atol=COUNT), 3.0)
 
 
+def _serialized_trajectory(tmp_path: Path, points: int) -> bytes:
+    """A serialized JointTrajectory of ``points`` points, made in another process: its
+    serialization holds that process's GIL for about a second."""
+    import subprocess
+    import sys
+
+    path = tmp_path / f'trajectory-{points}.cdr'
+    script = (
+        'import sys\n'
+        'from rclpy.serialization import serialize_message\n'
+        'from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint\n'
+        'from builtin_interfaces.msg import Duration\n'
+        'n = int(sys.argv[2])\n'
+        "m = JointTrajectory(joint_names=['theta1', 'theta2', 'theta3'])\n"
+        'm.points = [JointTrajectoryPoint(positions=[2.0, 2.0, 2.0], velocities=[1e300] * 3,\n'
+        '            time_from_start=Duration(sec=k // 100, nanosec=(k % 100) * 10**7))\n'
+        '            for k in range(1, n + 1)]\n'
+        "open(sys.argv[1], 'wb').write(serialize_message(m))\n")
+    subprocess.run([sys.executable, '-c', script, str(path), str(points)], check=True,
+                   timeout=120)
+    return path.read_bytes()
+
+
+def test_the_largest_message_a_user_can_publish_costs_the_sync_thread_nothing(harness,
+                                                                              tmp_path):
+    # Issue 11 item 4: a JointTrajectory of 10^5 points stopped SYNC for about a second
+    # (rclpy deserializes in C holding the GIL) and faulted every drive on the lost master
+    # heartbeat. Now it is read serialized, its size checked first, and refused unread.
+    h = harness
+    huge = _serialized_trajectory(tmp_path, 100_000)
+    h.wait_for(lambda: np.all(np.isfinite(h.measured())), 3.0)
+    h.enable()
+    held = h.setpoint()
+    cycles = h.bridge.master.bus_snapshot().sync_cycles
+    rejected = h.bridge.master.bus_snapshot().rejected_commands
+    h.trajectory_pub.publish(huge)       # serialized bytes: no deserialization here
+    h.wait_for(lambda: h.bridge.master.bus_snapshot().rejected_commands > rejected, 5.0,
+               'the 10^5-point trajectory refused')
+    h.wait_for(lambda: h.bridge.master.bus_snapshot().sync_cycles > cycles + 50, 3.0)
+    intervals = h.bridge.master.sync_intervals()[-40:]
+    assert intervals.max() < 0.5, f'SYNC stopped for {intervals.max():.3f} s'
+    assert h.drive_states() == [cp.Cia402State.OPERATION_ENABLED] * 3
+    assert not any(d.emcy_active for d in h.bridge.master.drive_snapshots())
+    np.testing.assert_allclose(h.setpoint(), held, atol=COUNT)
+    # A trajectory within the point bound but with absurd Hermite velocities is refused too.
+    rejected = h.bridge.master.bus_snapshot().rejected_commands
+    h.trajectory([0.5, 1.0], [[2.1] * 3, [2.2] * 3], velocities=[[1e300] * 3, [50.0] * 3])
+    h.wait_for(lambda: h.bridge.master.bus_snapshot().rejected_commands > rejected, 2.0,
+               'the 1e300 rad/s trajectory refused')
+    time.sleep(0.2)
+    np.testing.assert_allclose(h.setpoint(), held, atol=COUNT)
+
+
 def test_halt_sets_bit_8_on_all_drives_in_one_sync_cycle(harness):
     h = harness
     h.wait_for(lambda: np.all(np.isfinite(h.measured())), 3.0)
