@@ -110,3 +110,21 @@ def test_a_garbage_flood_on_the_group_is_no_bus_error_and_faults_no_drive():
         garbage.close()
         master.stop()
         sim.stop()
+
+
+def test_frames_the_kernel_drops_under_a_flood_are_counted():
+    # A receiver that does not keep up (here: does not read at all) loses datagrams in
+    # the kernel; the count comes from the socket's own drop counter (/proc/net/udp).
+    channel = f'rob-{uuid.uuid4().hex[:8]}'
+    receiver = open_bus('udp_multicast', channel)
+    sender = open_bus('udp_multicast', channel)
+    try:
+        frame = can.Message(arbitration_id=0x181, data=bytes(8), is_extended_id=False)
+        for _ in range(20_000):
+            sender.send(frame)
+        assert _wait(lambda: (receiver.dropped_datagrams() or 0) > 0, 2.0)
+        counts = FrameDispatcher(receiver).counts()
+        assert counts['rx_overflow'] == receiver.dropped_datagrams() > 0
+    finally:
+        receiver.shutdown()
+        sender.shutdown()
