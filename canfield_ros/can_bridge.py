@@ -22,7 +22,8 @@ non-increasing times, or while not enabled / halted) are rejected with a logged 
 
 Publications:
 
-- ``joint_states`` (sensor_msgs/JointState, sensor-data QoS, every SYNC): measured θ_i
+- ``joint_states`` (sensor_msgs/JointState, reliable, every SYNC; a default-QoS or a
+  sensor-data subscriber receives it): measured θ_i
   (rad), velocity (rad/s), effort = ``direction · torque_actual/1000 · rated_torque``
   (N·m at the motor; torque actual 0x6077 is per mille of the rated torque). NaN for a
   drive that has not reported yet.
@@ -115,7 +116,7 @@ from trajectory_msgs.msg import JointTrajectory
 from canfield_ros import canopen_protocol as cp
 from canfield_ros.runner import ServiceWorkerExecutor, run_node
 from canfield_ros.parameters import parameter_descriptor
-from canfield_ros.qos import DIAGNOSTICS_QOS, FEEDBACK_QOS, TRAJECTORY_QOS
+from canfield_ros.qos import DIAGNOSTICS_QOS, FEEDBACK_QOS, JOINT_STATES_QOS, TRAJECTORY_QOS
 from canfield_ros.bridge_master import (BAD_FRAME_KINDS, BridgeMaster, BusSnapshot, BusState,
                                         DriveConfig, DriveSnapshot)
 from canfield_ros.drive_description import (HomingSettings, ObjectAddress, PdoLayout,
@@ -527,7 +528,8 @@ class CanBridgeNode(Node):
         self._last_missed = 0
         self._last_missed_time = -math.inf
 
-        self._joint_states_pub = self.create_publisher(JointState, 'joint_states', FEEDBACK_QOS)
+        self._joint_states_pub = self.create_publisher(JointState, 'joint_states',
+                                                       JOINT_STATES_QOS)
         self._setpoints_pub = self.create_publisher(JointState, 'joint_setpoints', FEEDBACK_QOS)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                       DIAGNOSTICS_QOS)

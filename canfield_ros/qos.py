@@ -4,8 +4,11 @@
   is kept (latest wins, no backlog under a command storm).
 * ``TRAJECTORY_QOS``: the controller's trajectories and single setpoints to the bridge:
   reliable, depth 10 (every message counts).
-* ``FEEDBACK_QOS``: high-rate feedback (``joint_states``, ``joint_setpoints``,
-  ``state/*``): sensor data, best effort, the newest sample wins.
+* ``FEEDBACK_QOS``: high-rate feedback (``joint_setpoints``, ``state/*``): sensor data,
+  best effort, the newest sample wins.
+* ``JOINT_STATES_QOS``: the bridge's ``joint_states``: reliable, volatile, depth 10, as
+  ros2_control's joint_state_broadcaster publishes it, so that a subscriber with the
+  default QoS (reliable) receives it as well as a sensor-data (best effort) one.
 * ``LATCHED_QOS``: state that late joiners need (``fault``, ``workspace``, ``status``):
   reliable, transient local, depth 1.
 * ``DIAGNOSTICS_QOS``: ``/diagnostics`` as diagnostic_aggregator and rqt_robot_monitor
@@ -25,6 +28,7 @@ __all__ = [
     "COMMAND_QOS",
     "TRAJECTORY_QOS",
     "FEEDBACK_QOS",
+    "JOINT_STATES_QOS",
     "LATCHED_QOS",
     "DIAGNOSTICS_QOS",
     "MARKER_QOS",
@@ -37,6 +41,9 @@ TRAJECTORY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                             reliability=ReliabilityPolicy.RELIABLE,
                             durability=DurabilityPolicy.VOLATILE)
 FEEDBACK_QOS = qos_profile_sensor_data
+JOINT_STATES_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                              reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.VOLATILE)
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)

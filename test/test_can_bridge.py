@@ -418,6 +418,21 @@ def rpdos(frames: list[can.Message], node: int) -> list[tuple[int, int]]:
 
 
 # ====================================================================== scenarios
+def test_a_default_qos_subscriber_receives_joint_states(harness):
+    # joint_states is published reliable, as joint_state_broadcaster does: a subscriber
+    # with the default QoS (reliable, depth 10) gets it, as the harness's sensor-data one.
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import JointState
+
+    h = harness
+    received = []
+    h.probe.create_subscription(JointState, 'joint_states', received.append,
+                                QoSProfile(depth=10))
+    h.wait_for(lambda: len(received) >= 5, 5.0, 'joint_states on a default-QoS subscriber')
+    assert list(received[-1].name) == JOINTS
+    assert np.all(np.isfinite(received[-1].position))
+
+
 def test_enable_stream_trajectory_and_follow(harness):
     h = harness
     h.wait_for(lambda: np.all(np.isfinite(h.measured())), 3.0, 'joint_states')
