@@ -1,17 +1,20 @@
 """Build script for canfield_ros (ament_python, in the style of ros2/examples).
 
-Installs the same way under colcon (``colcon build``: executables land in
-``lib/canfield_ros`` so that ``ros2 run canfield_ros <name>`` finds them) and under pip
-(``pip install .`` / ``pip install -e .``: executables land in the environment's ``bin/``).
+Installs under colcon (``colcon build``: executables land in ``lib/canfield_ros`` so that
+``ros2 run canfield_ros <name>`` finds them) and under pip (``pip install .`` /
+``pip install -e .``: executables land in the environment's ``bin/``, each name starting
+with ``canfield-`` so that none shadows another package's command).
 """
+import sys
 from glob import glob
 
 from setuptools import setup
 
 package_name = 'canfield_ros'
 
-# Every executable of the package, one 'name = module:function' per line.
-# Add new nodes and tools here; tests (test/test_colcon_build.py) read this list.
+# Every executable of the package, one 'name = module:function' per line, under the name
+# `ros2 run canfield_ros <name>` uses. Add new nodes and tools here; tests
+# (test/test_colcon_build.py) read this list.
 CONSOLE_SCRIPTS = [
     'canfield-kin = canfield_ros.cli:main',
     'canfield-demo = canfield_ros.demo:main',
@@ -20,6 +23,26 @@ CONSOLE_SCRIPTS = [
     'drive_sim = canfield_ros.drive_sim:main',
     'fault_monitor = canfield_ros.fault_monitor:main',
 ]
+
+
+def path_name(name: str) -> str:
+    """The name an executable gets on PATH (pip): ours, never another package's.
+
+    colcon installs the executables into lib/canfield_ros, where only `ros2 run` looks,
+    under their ROS names. pip puts them on PATH, where generic names would shadow other
+    packages' commands (python-can ships a `can_bridge`), so there every name starts with
+    `canfield-`.
+    """
+    return name if name.startswith('canfield-') else 'canfield-' + name.replace('_', '-')
+
+
+# pip builds a wheel (bdist_wheel, editable_wheel, and dist_info for their metadata);
+# colcon runs `setup.py develop` or `install` (see setup.cfg).
+BUILDING_A_WHEEL = any(command in sys.argv
+                       for command in ('bdist_wheel', 'editable_wheel', 'dist_info'))
+ENTRY_POINTS = [
+    f'{path_name(name.strip()) if BUILDING_A_WHEEL else name.strip()} ={target}'
+    for name, target in (entry.split('=', 1) for entry in CONSOLE_SCRIPTS)]
 
 setup(
     name=package_name,
@@ -41,6 +64,6 @@ setup(
     license='Apache-2.0',
     python_requires='>=3.10',
     entry_points={
-        'console_scripts': CONSOLE_SCRIPTS,
+        'console_scripts': ENTRY_POINTS,
     },
 )

@@ -68,6 +68,24 @@ def test_console_scripts_installed_for_ros2_run(colcon_install):
     assert not missing, f'not executable in {lib}: {missing}'
 
 
+def test_pip_puts_only_canfield_names_on_path():
+    # The venv of scripts/setup_env.sh is a pip (editable) install: every executable is
+    # there under a name of our own, and python-can's `can_bridge` is still python-can's.
+    bin_dir = Path(sys.executable).parent
+    for name in console_script_names():
+        path_name = name if name.startswith('canfield-') else 'canfield-' + name.replace('_', '-')
+        script = bin_dir / path_name
+        assert os.access(script, os.X_OK), f'{path_name} missing from {bin_dir}'
+        assert 'canfield_ros' in script.read_text(), script
+        if path_name != name:
+            other = bin_dir / name
+            assert not other.exists() or 'canfield_ros' not in other.read_text(), (
+                f'{other} is ours: it shadows another package\'s command')
+    can_bridge = bin_dir / 'can_bridge'
+    assert can_bridge.exists() and 'can.bridge' in can_bridge.read_text(), (
+        "python-can's can_bridge must stay python-can's")
+
+
 def test_package_xml_and_ament_index_installed(colcon_install):
     share = colcon_install / 'share'
     assert (share / PACKAGE / 'package.xml').read_text() == (REPO / 'package.xml').read_text()
