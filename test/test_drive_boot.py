@@ -75,37 +75,29 @@ class TamperingBus(VirtualBus):
 
 
 class Recorder:
-    """Every frame on the channel, in bus order, from a thread of its own."""
+    """Every frame on the channel, in bus order.
+
+    The virtual bus puts a frame into every other bus's queue before its ``send``
+    returns, so draining the queue on each look sees everything sent so far."""
 
     def __init__(self, channel: str) -> None:
         self.bus = can.Bus(interface='virtual', channel=channel)
         self._frames: list[can.Message] = []
         self._lock = threading.Lock()
-        self._running = True
-        self._thread = threading.Thread(target=self._run, daemon=True, name='recorder')
-        self._thread.start()
-
-    def _run(self) -> None:
-        while self._running:
-            msg = self.bus.recv(timeout=0.02)
-            if msg is not None:
-                with self._lock:
-                    self._frames.append(msg)
 
     def frames(self) -> list[can.Message]:
         with self._lock:
+            while (msg := self.bus.recv(timeout=0.0)) is not None:
+                self._frames.append(msg)
             return list(self._frames)
 
     def __len__(self) -> int:
-        with self._lock:
-            return len(self._frames)
+        return len(self.frames())
 
     def send(self, cob_id: int, data: bytes) -> None:
         self.bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
 
     def close(self) -> None:
-        self._running = False
-        self._thread.join(timeout=1.0)
         self.bus.shutdown()
 
 
@@ -678,36 +670,45 @@ def test_remapped_layout_streams_velocity_in_tpdo2(make_rig):
         assert set(seen[0x180 + node]) == {8} and set(seen[0x280 + node]) == {4}
         assert abs(len(seen[0x280 + node]) - intervals) <= 2
     # The reported velocity is the drive's 0x606C (each one a value of a TPDO2 on the
-    # bus) and matches the drive's true velocity while it moves. The drive's position loop
-    # makes the true velocity ripple within each SYNC period by up to ~0.1 rad/s (0x606C
-    # is sampled at the SYNC), and a late SYNC makes a report stale: medians over the
-    # cruise at 2 rad/s are compared.
+    # bus), and those values integrated over the SYNC intervals give the distance the
+    # motor truly moved. Compared directly with the true velocity too, loosely: the
+    # drive's position loop makes it ripple within each SYNC period (0x606C is sampled at
+    # the SYNC), and a late SYNC makes a report stale.
+    start_angles = {n: rig.sim.drive(n).true_angle for n in NODES}
     mark = len(rig.recorder)
     target = [3.0, 2.8, 2.6]
     rig.master.submit_target(target)
     reported: dict[int, list[float]] = {n: [] for n in NODES}
-    cruise: list[tuple[float, float]] = []
+    pairs: list[tuple[float, float]] = []
 
     def sample() -> bool:
         for snap in rig.master.drive_snapshots():
             reported[snap.node_id].append(snap.velocity)
             truth = rig.sim.drive(snap.node_id).true_velocity
-            if truth > 1.9:
-                cruise.append((snap.velocity, truth))
+            if truth > 1.0:
+                pairs.append((snap.velocity, truth))
         return all(abs(rig.sim.drive(n).true_angle - t) < 1e-3 for n, t in zip(NODES, target))
     wait_until(sample, 10.0, 'the drives at the target')
+    rig.wait_cycles(3)
     frames = rig.frames(mark)
+    syncs = [i for i, f in enumerate(frames) if f.arbitration_id == cp.SYNC_COB_ID]
     for node in NODES:
-        on_bus = {float(UNITS.rad_s_from_velocity_counts(
-            int.from_bytes(bytes(f.data), 'little', signed=True)))
-            for f in frames if f.arbitration_id == 0x280 + node}
-        samples = [v for v in reported[node] if v != 0.0]
-        assert samples and set(samples) <= on_bus, node
-        assert 1.7 < max(on_bus) < 2.1, (node, max(on_bus))
-    assert len(cruise) >= 10
-    median_reported = statistics.median(v for v, _ in cruise)
-    median_true = statistics.median(t for _, t in cruise)
-    assert abs(median_reported - median_true) < 0.1, (median_reported, median_true)
+        values = {}
+        for k, (i, j) in enumerate(zip(syncs, syncs[1:])):
+            tpdo2 = [f for f in frames[i:j] if f.arbitration_id == 0x280 + node]
+            if tpdo2:
+                values[k] = float(UNITS.rad_s_from_velocity_counts(
+                    int.from_bytes(bytes(tpdo2[0].data), 'little', signed=True)))
+        samples = {v for v in reported[node] if v != 0.0}
+        assert samples and samples <= set(values.values()), node
+        assert 1.7 < max(values.values()) < 2.1, (node, max(values.values()))
+        travelled = sum(values.get(k, 0.0) * (frames[syncs[k + 1]].timestamp
+                                              - frames[syncs[k]].timestamp)
+                        for k in range(len(syncs) - 1))
+        distance = rig.sim.drive(node).true_angle - start_angles[node]
+        assert abs(travelled - distance) < 0.05 * distance, (node, travelled, distance)
+    assert len(pairs) >= 5
+    assert abs(statistics.median(v - truth for v, truth in pairs)) < 0.15, pairs
     sample = rig.master.wait_for_cycle(rig.master.bus_snapshot().sync_cycles, 1.0)
     assert sample is not None
     assert all(math.isfinite(t) for t in sample.torque_per_mille)
@@ -812,6 +813,28 @@ def test_homing_incremental_drives(make_rig):
     assert not outcome.success and 'moving' in outcome.message, outcome.message
     wait_until(lambda: all(abs(rig.sim.drive(n).true_angle - t) < 1e-3
                            for n, t in zip(NODES, target)), 5.0, 'the drives at the target')
+
+
+def test_homing_error_is_reported_and_the_drive_back_in_csp(make_rig):
+    """Method 19 without a search speed: the drive reports a homing error (bit 13)."""
+    config = DriveSimulatorConfig(incremental_encoder=(False, True, False))
+    drives = [DriveConfig(1, UNITS), DriveConfig(2, UNITS, homing=HomingSettings(method=19)),
+              DriveConfig(3, UNITS)]
+    rig = make_rig(sim_config=config, drives=drives)
+    rig.boot()
+    rig.enable()
+    before = rig.sim.drive(2).true_angle
+    outcome = rig.master.home_drives(5.0)
+    assert not outcome.success
+    assert 'theta2 (node 2)' in outcome.message and 'homing error' in outcome.message
+    assert rig.sim.drive(2).mode_of_operation == cp.MODE_CYCLIC_SYNCHRONOUS_POSITION
+    assert not rig.sim.drive(2).homing_attained
+    # Not homed: still no software position limits.
+    assert rig.sim.drive(2).object_value(0x607D, 1) == cp.INT32_MIN
+    wait_until(lambda: rig.snap(2).enabled, 2.0, 'node 2 enabled again')
+    rig.wait_cycles(10)
+    assert abs(rig.sim.drive(2).true_angle - before) < 1e-6
+    assert rig.sim.drive(2).state is cp.Cia402State.OPERATION_ENABLED
 
 
 def test_homing_with_absolute_encoders_only(make_rig):
