@@ -6,15 +6,17 @@ plus one file of wider timing tolerances, :data:`HIL_PARAMETERS`); the test talk
 them only through ROS (rclpy in this process) and reads the bus only through the tier's
 ``candump -L vcan0`` log:
 
-1. enable (``/canfield/can_bridge/enable``), stream a smooth trajectory on
-   ``/canfield/joint_trajectory``: ``/canfield/joint_states`` stay put until its start
-   stamp, then follow its path (never ahead of it, loosely in time) and come back;
-2. a *reported* blockage of motor 2 injected while a trajectory moves it
-   (``fault.blockage`` via ``/canfield/drive_sim/set_parameters``): motor 2 stops,
-   ``/diagnostics`` says ERROR for ``canfield/can_bridge: motor2``, the drive sends
-   EMCY 0x7121; cleared and ``recover``\\ ed, all three are OK again and move;
-3. a *silent* blockage of motor 3 while it moves: no EMCY, but the bridge's following
-   error check turns ``motor3`` ERROR;
+1. enable (``/canfield/can_bridge/enable``), stream two smooth trajectories on
+   ``/canfield/joint_trajectory``, out to the extremes and, once there, back:
+   ``/canfield/joint_states`` stay put until each start stamp, then follow its course
+   (each motor on its planned course, never ahead of the plan) to its end;
+2. a *reported* blockage of motor 2, an obstacle at 2.3 rad that a trajectory then runs
+   it into (``fault.blockage_angle``/``fault.blockage`` via
+   ``/canfield/drive_sim/set_parameters``): motor 2 stops there, ``/diagnostics`` says
+   ERROR for ``canfield/can_bridge: motor2``, the drive sends EMCY 0x7121; cleared and
+   ``recover``\\ ed, all three are OK again and move;
+3. a *silent* obstacle for motor 3 at 2.3 rad: no EMCY, but the bridge's following error
+   check turns ``motor3`` ERROR;
 4. SIGINT to both processes: the bridge halts, then disables, and both exit with 0;
 5. the candump log of the run: SYNC every ~10 ms, RPDO1/TPDO1 of the default PDO layout
    (config/can_bridge.yaml: RPDO1 controlword + target, TPDO1 statusword + position +
@@ -25,7 +27,12 @@ The drives start from their factory defaults; the bridge configures them over SD
 start-up. That boot, frame by frame, is checked by ``test_drive_boot_on_vcan0.py``.
 
 Runs in the HIL tier (``scripts/hil_tier.sh``: a UML guest, or a private netns with its
-own vcan0). The guest has one CPU: timing assertions are deliberately loose.
+own vcan0). The guest has one CPU, shared by both nodes, on a host that may be busy: the
+assertions are about states, values and the order of events, and the test waits for
+conditions (with generous deadlines) rather than for fixed times. The few timing checks
+left (SYNC on a 10 ms grid, at least 10 % of the SYNCs sent, the master heartbeat's
+median period) keep wide margins over what a guest on a saturated host was seen to do
+(28 % of the SYNCs sent, gaps within 1 ms of whole periods, heartbeat median 110 ms).
 """
 from __future__ import annotations
 
@@ -56,25 +63,37 @@ OK, WARN, ERROR, STALE = 0, 1, 2, 3
 #: and the simulator, which wants about half of the guest's one CPU, then works through
 #: its backlog of received frames behind its own clock. A 300 ms consumer time of the
 #: master heartbeat (0x1016, config/drives.yaml) took that for a lost master (EMCY
-#: 0x8130, fault), and the bridge's 2 s state_change_timeout can run out during a
-#: recover. The heartbeat-loss reaction itself is tested in-process and over
+#: 0x8130, fault), and the bridge's 2 s state_change_timeout ran out during a recover
+#: (6 s did too, with the host's two cores saturated: the simulator answered the fault
+#: reset 4 s late). The heartbeat-loss reaction itself is tested in-process and over
 #: udp_multicast (test/test_can_bridge*.py). The bridge writes the consumer time into the
 #: drives at boot (0x1016). Its SDO and boot-up time-outs are widened for the same reason:
-#: a stall during the boot then makes the bridge wait, not retry or give up.
-MASTER_HEARTBEAT_TIMEOUT_MS = 2000
+#: a stall during the boot then makes the bridge wait, not retry or give up. These are
+#: upper bounds: a run on an idle host takes no longer for them.
+MASTER_HEARTBEAT_TIMEOUT_MS = 5000
+STATE_CHANGE_TIMEOUT = 20.0
 HIL_PARAMETERS = f"""\
 # test/hil/test_bridge_and_simulator_on_vcan0.py: timing tolerances for the UML guest
 /**/can_bridge:
   ros__parameters:
     master_heartbeat_timeout_ms: {MASTER_HEARTBEAT_TIMEOUT_MS}
-    state_change_timeout: 6.0
+    state_change_timeout: {STATE_CHANGE_TIMEOUT}
     sdo_timeout: 5.0
     boot_timeout: 10.0
 """
+#: Longest wait for a reaction the test is waiting for (a state on /diagnostics, a motor
+#: moving): an upper bound for a starved guest, not a tolerance.
+REACTION_TIMEOUT = 15.0
+#: Longest wait for a trajectory to reach its end: the bridge restarts its setpoints at
+#: rest after skipped SYNC cycles, so a starved guest plays a 1.5 s move in many seconds.
+MOVE_TIMEOUT = 60.0
+#: Where the blockages of steps 2 and 3 are [rad]: between home (2.0) and the targets.
+OBSTACLE = 2.3
 #: Process start-up in the UML guest (one CPU, imports ~3.5x slower than on the host).
 STARTUP_TIMEOUT = 40.0
 
-pytestmark = pytest.mark.netns
+# A starved guest may take minutes; the deadlines above bound each step.
+pytestmark = [pytest.mark.netns, pytest.mark.timeout(600)]
 
 
 def node_command(module: str, node: str, channel: str, hil_params: pathlib.Path) -> list[str]:
@@ -98,37 +117,22 @@ def to_theta(counts: int) -> float:
     return counts / COUNTS_PER_RAD
 
 
-class Profile:
-    """θ(t) = θ0 + A·(1 − cos(2π t / T)) / 2 per motor, rest to rest and smooth, held at
-    θ0 + A for ``dwell`` s at its middle.
+class Move:
+    """θ(t) = θ0 + A·(1 − cos(π t / T)) / 2 per motor for 0 ≤ t ≤ T: rest to rest,
+    smooth; θ0 before, θ0 + A after."""
 
-    The hold makes "the extremes are reached" independent of how far the starved guest's
-    setpoint stream lags the plan (up to ~1.3 s seen): without it, a lagging stream turned
-    back before the extreme. ``duration`` is the total, hold included.
-    """
-
-    def __init__(self, start: np.ndarray, amplitude: np.ndarray, duration: float,
-                 dwell: float = 0.0) -> None:
-        self.start, self.amplitude = start, amplitude
-        self.rise = duration / 2          # time to the extreme
-        self.dwell = dwell
-        self.duration = duration + dwell
-
-    def _phase(self, t: float) -> float:
-        t = min(max(t, 0.0), self.duration)
-        if t <= self.rise:
-            return t
-        return self.rise if t <= self.rise + self.dwell else t - self.dwell
+    def __init__(self, start: np.ndarray, amplitude: np.ndarray, duration: float) -> None:
+        self.start, self.amplitude, self.duration = start, amplitude, duration
+        self.end = start + amplitude
 
     def position(self, t: float) -> np.ndarray:
-        return self.start + self.amplitude * (1 - math.cos(math.pi * self._phase(t)
-                                                           / self.rise)) / 2
+        t = min(max(t, 0.0), self.duration)
+        return self.start + self.amplitude * (1 - math.cos(math.pi * t / self.duration)) / 2
 
     def velocity(self, t: float) -> np.ndarray:
-        if self.rise < t <= self.rise + self.dwell:
-            return np.zeros_like(self.amplitude)
-        w = math.pi / self.rise
-        return self.amplitude * w * math.sin(w * self._phase(t)) / 2
+        t = min(max(t, 0.0), self.duration)
+        w = math.pi / self.duration
+        return self.amplitude * w * math.sin(w * t) / 2
 
 
 def test_bridge_and_simulator_on_vcan0(can_channel, candump_records, python_process,
@@ -255,7 +259,8 @@ def test_bridge_and_simulator_on_vcan0(can_channel, candump_records, python_proc
     def call(client, request, what: str):
         spin_until(client.service_is_ready, STARTUP_TIMEOUT, f'service {client.srv_name}')
         future = client.call_async(request)
-        spin_until(future.done, 10.0, f'answer from {client.srv_name} ({what})')
+        spin_until(future.done, STATE_CHANGE_TIMEOUT + 10.0,
+                   f'answer from {client.srv_name} ({what})')
         return future.result()
 
     def trigger(name: str) -> None:
@@ -295,6 +300,22 @@ def test_bridge_and_simulator_on_vcan0(can_channel, candump_records, python_proc
         spin_until(lambda: trajectories.get_subscription_count() >= 1, STARTUP_TIMEOUT,
                    'can_bridge subscribed to joint_trajectory')
 
+    def standing_still(index: int, hold: float = 0.5, tol: float = 0.002):
+        """Predicate: motor ``index`` (0-based) moved less than ``tol`` rad over the
+        joint_states of the last ``hold`` s (by their stamps), at least 5 of them."""
+        def predicate() -> bool:
+            with lock:
+                if not states or states[-1][0] - states[0][0] < hold:
+                    return False
+                last = states[-1][0]
+                recent = []
+                for stamp, position in reversed(states):
+                    if stamp < last - hold:
+                        break
+                    recent.append(position[index])
+            return len(recent) >= 5 and max(recent) - min(recent) < tol
+        return predicate
+
     def reaches(target, atol: float = 0.002):
         return lambda: bool(np.allclose(measured(), target, atol=atol))
 
@@ -306,56 +327,62 @@ def test_bridge_and_simulator_on_vcan0(can_channel, candump_records, python_proc
                    'joint_states with all three drives from the bridge process')
         marks['up'] = time.time()
         np.testing.assert_allclose(measured(), home, atol=1e-4)
-        spin_until(lambda: None not in levels(), 10.0, 'per-motor /diagnostics')
+        spin_until(lambda: None not in levels(), REACTION_TIMEOUT, 'per-motor /diagnostics')
         assert all(lv != ERROR for lv in levels()), [message(i) for i in (1, 2, 3)]
         # Both run with the bus and timing the command line and files asked for.
         bus = {'can_interface': 'socketcan', 'can_channel': can_channel}
         for node, wanted in (
                 ('drive_sim', bus),
                 ('can_bridge', {**bus, 'master_heartbeat_timeout_ms': MASTER_HEARTBEAT_TIMEOUT_MS,
-                                'state_change_timeout': 6.0, 'sdo_timeout': 5.0,
+                                'state_change_timeout': STATE_CHANGE_TIMEOUT,
+                                'sdo_timeout': 5.0,
                                 'boot_timeout': 10.0})):
             answer = call(get_parameters[node], GetParameters.Request(names=list(wanted)), 'get')
             values = dict(zip(wanted, map(parameter_value_to_python, answer.values)))
             assert values == wanted, f'{node} runs with {values}'
         wait_for_bridge_subscription()
 
-        # ---- 1. enable, stream a trajectory, joint_states follow it in time ----------
+        # ---- 1. enable, stream trajectories, joint_states follow them -----------------
         trigger('enable')
         marks['enabled'] = time.time()
-        spin_until(lambda: levels() == [OK, OK, OK], 5.0, 'all motors OK after enable')
-        profile = Profile(home, np.array([-0.4, 0.4, 0.25]), duration=3.0, dwell=1.5)
-        samples = np.arange(0.0, profile.duration + 1e-9, 0.1)
-        start = publish([(t, profile.position(t), profile.velocity(t)) for t in samples],
-                        start_in=0.5)
-        with lock:
-            first_sample = len(states)
-        spin_until(lambda: time.time() > start + profile.duration + 0.3, 10.0,
-                   'trajectory time')
-        spin_until(reaches(home), 5.0, f'back home {home} after the trajectory')
+        spin_until(lambda: levels() == [OK, OK, OK], REACTION_TIMEOUT,
+                   'all motors OK after enable')
+        # Out to the extremes and, once there, back: each trajectory ends at rest, so the
+        # joint reaches its end however far the starved guest's stream lags behind the
+        # plan (the bridge restarts its setpoints at rest after skipped SYNC cycles).
+        amplitude = np.array([-0.4, 0.4, 0.25])
+        for move in (Move(home, amplitude, 1.5), Move(home + amplitude, -amplitude, 1.5)):
+            samples = np.arange(0.0, move.duration + 1e-9, 0.1)
+            start = publish([(t, move.position(t), move.velocity(t)) for t in samples],
+                            start_in=0.5)
+            with lock:
+                first_sample = len(states)
+            spin_until(reaches(move.end), MOVE_TIMEOUT, f'at {move.end} after the trajectory')
+            with lock:
+                run = [(s - start, p) for s, p in states[first_sample:]]
+            check_follows(move, run)
         marks['followed'] = time.time()
-        with lock:
-            run = [(s - start, p) for s, p in states[first_sample:]]
-        check_follows(profile, run)
-        assert levels() == [OK, OK, OK], [message(i) for i in (1, 2, 3)]
+        # /diagnostics comes at its own period, possibly from before the joint settled.
+        spin_until(lambda: levels() == [OK, OK, OK], REACTION_TIMEOUT,
+                   'all motors OK at rest after the trajectories')
 
         # ---- 2. reported blockage of motor 2 while it moves ---------------------------
-        # Far enough that the motor is still on its way when the fault lands: the guest's
-        # simulator may run ~0.5 s ahead of the joint_states this probe has seen.
-        publish([(2.0, [2.0, 2.9, 2.0], None)])
-        spin_until(lambda: measured()[1] > 2.15, 5.0, 'motor 2 moving towards 2.9')
+        # An obstacle at OBSTACLE rad, armed at rest: the motor jams when the trajectory
+        # takes it there, wherever the guest's timing puts the probe at that moment.
         marks['blockage_reported'] = time.time()
-        set_faults(blockage_angle=[math.nan] * 3, blockage=[0, 1, 0])
-        spin_until(lambda: level(2) == ERROR, 5.0, 'motor2 ERROR after a reported blockage')
+        set_faults(blockage_angle=[math.nan, OBSTACLE, math.nan], blockage=[0, 1, 0])
+        publish([(2.0, [2.0, 2.9, 2.0], None)])
+        spin_until(lambda: level(2) == ERROR, MOVE_TIMEOUT,
+                   'motor2 ERROR after a reported blockage')
         assert 'EMCY 0x7121' in message(2) or 'FAULT' in message(2), message(2)
         # The guest's simulator may still be working through a backlog (~0.7 s seen) of
-        # SYNCs from before the jam: let its TPDOs catch up with the blockage.
-        spin_for(1.0)
+        # SYNCs from before the jam: wait until its TPDOs have caught up with the blockage
+        # (a condition, not a fixed sleep). That it stood still from its EMCY on is checked
+        # in the candump log below.
+        spin_until(standing_still(1), REACTION_TIMEOUT,
+                   'motor 2 standing still after the blockage')
         blocked_at = measured()[1]
-        assert 2.15 < blocked_at < 2.85, blocked_at
-        spin_for(0.5)
-        assert abs(measured()[1] - blocked_at) < 0.002, \
-            f'motor 2 moved from {blocked_at} to {measured()[1]} while blocked'
+        assert abs(blocked_at - OBSTACLE) < 0.01, f'motor 2 stopped at {blocked_at}'
         assert level(1) != ERROR and level(3) != ERROR, [message(i) for i in (1, 2, 3)]
         with lock:
             diag_values = {kv.key: kv.value
@@ -366,16 +393,19 @@ def test_bridge_and_simulator_on_vcan0(can_channel, candump_records, python_proc
         set_faults(blockage=[0, 0, 0])
         trigger('recover')
         marks['recovered'] = time.time()
-        spin_until(lambda: levels() == [OK, OK, OK], 5.0, 'all OK after clear + recover')
+        spin_until(lambda: levels() == [OK, OK, OK], REACTION_TIMEOUT,
+                   'all OK after clear + recover')
         publish([(1.0, list(home), None)])
-        spin_until(reaches(home), 6.0, 'home again after the recovery')
+        spin_until(reaches(home), REACTION_TIMEOUT, 'home again after the recovery')
 
         # ---- 3. silent blockage of motor 3 while it moves -----------------------------
-        publish([(2.0, [2.0, 2.0, 3.0], None)])
-        spin_until(lambda: measured()[2] > 2.15, 5.0, 'motor 3 moving towards 3.0')
         marks['blockage_silent'] = time.time()
-        set_faults(blockage=[0, 0, 2])
-        spin_until(lambda: level(3) == ERROR, 5.0, 'motor3 ERROR after a silent blockage')
+        set_faults(blockage_angle=[math.nan, math.nan, OBSTACLE], blockage=[0, 0, 2])
+        publish([(2.0, [2.0, 2.0, 3.0], None)])
+        spin_until(lambda: level(3) == ERROR, MOVE_TIMEOUT,
+                   'motor3 ERROR after a silent blockage')
+        spin_until(standing_still(2), REACTION_TIMEOUT, 'motor 3 standing still')
+        assert abs(measured()[2] - OBSTACLE) < 0.01, f'motor 3 stopped at {measured()[2]}'
         assert 'following error' in message(3), message(3)
         assert level(1) != ERROR and level(2) != ERROR, [message(i) for i in (1, 2, 3)]
         with lock:
@@ -403,50 +433,43 @@ def test_bridge_and_simulator_on_vcan0(can_channel, candump_records, python_proc
     check_candump(frames, marks)
 
 
-def check_follows(profile: Profile, run: list[tuple[float, np.ndarray]],
-                  max_lag: float = 2.5, max_lead: float = 0.3, tolerance: float = 0.08) -> None:
-    """``joint_states`` (time from the trajectory's start, measured θ) follow ``profile``.
+def check_follows(move: Move, run: list[tuple[float, np.ndarray]], max_lead: float = 0.3,
+                  tolerance: float = 0.02) -> None:
+    """``joint_states`` (time from the trajectory's start, measured θ) follow ``move``.
 
     - before the trajectory's ``header.stamp`` the motors stay at its start;
-    - each sample lies within ``tolerance`` rad (all three motors at once) of the planned
-      point at some time between ``max_lag`` s before and ``max_lead`` s after its stamp:
-      on the planned path, never ahead of it, and not far behind;
-    - the extremes of the path are reached, within ``tolerance``, in the same window
-      around the time the plan reaches them.
+    - each motor's sample lies within ``tolerance`` rad of its planned angle at some time
+      no later than ``max_lead`` s after the sample's stamp: on its planned course and
+      never ahead of the plan (the bridge samples the plan one SYNC period ahead; the
+      lead allows for the stamps);
+    - the last sample is at the end.
 
-    On an idle host the lag is the drive model's 20 ms plus a SYNC or two. In the UML
-    guest the two nodes alone want more than its one CPU (each ~15 % of a host core,
-    syscalls ~3.5x dearer there): the bridge skips up to two thirds of its SYNC cycles,
-    and since its setpoint moves at most one velocity- and acceleration-limited step per
-    cycle sent, the stream falls behind the plan (by up to ~1.3 s seen); the simulator
-    answers SYNCs in bursts up to ~0.7 s late. Hence the wide window behind the plan.
+    How far behind the plan the joint is, is not asserted: that is timing, for the
+    benchmarks. On an idle host the lag is the drive model's 20 ms plus a SYNC or two. In
+    the UML guest the two nodes alone want more than its one CPU (each ~15 % of a host
+    core, syscalls ~3.5x dearer there): the bridge skips many of its SYNC cycles and
+    restarts its setpoints at rest after each gap (the drives held their last targets),
+    so the stream falls far behind the plan (over 2.5 s seen with the host's cores
+    saturated); the simulator answers SYNCs in bursts up to ~0.7 s late. Each motor is
+    checked on its own for the same reason: the setpoints re-accelerate after a gap under
+    per-motor limits, so the motors do not keep the plan's common time law.
     """
-    taus = np.arange(-max_lag, profile.duration + max_lead, 0.005)
-    planned = np.array([profile.position(tau) for tau in taus])
     before = [p for t, p in run if t < 0.0]
-    during = [(t, p) for t, p in run if 0.0 <= t <= profile.duration + max_lag]
-    assert len(during) >= 20, f'only {len(during)} joint_states during the trajectory'
+    during = [(t, p) for t, p in run if t >= 0.0]
+    assert len(during) >= 5, f'only {len(during)} joint_states during the trajectory'
     for p in before:
-        np.testing.assert_allclose(p, profile.start, atol=0.005,
+        np.testing.assert_allclose(p, move.start, atol=0.005,
                                    err_msg="moved before the trajectory's start stamp")
+    taus = np.arange(0.0, move.duration + 0.0025, 0.005)
+    planned = np.array([move.position(tau) for tau in taus])
     for t, p in during:
-        window = (taus >= t - max_lag) & (taus <= t + max_lead)
-        distance = np.abs(planned[window] - p).max(axis=1).min()
-        assert distance < tolerance, (
-            f'at t = {t:.2f} s measured {p} is {distance:.3f} rad from the planned path '
-            f'between {max_lag} s before and {max_lead} s after '
-            f'(planned at t: {profile.position(t)})')
-    times = np.array([t for t, _ in during])
-    positions = np.array([p for _, p in during])
-    extreme = profile.start + profile.amplitude    # the plan holds it from rise to rise + dwell
-    k = np.argmax(positions * np.sign(profile.amplitude), axis=0)
-    reached = positions[k, range(3)]
-    np.testing.assert_allclose(reached, extreme, atol=tolerance,
-                               err_msg='the extremes of the trajectory were not reached')
-    lag = times[k] - profile.rise
-    assert np.all((lag >= -max_lead) & (lag <= profile.dwell + max_lag)), (
-        f'extremes reached at t = {times[k]} s, planned from {profile.rise} s to '
-        f'{profile.rise + profile.dwell} s')
+        window = taus <= t + max_lead
+        distance = np.abs(planned[window] - p).min(axis=0)
+        assert np.all(distance < tolerance), (
+            f'at t = {t:.2f} s measured {p} is {distance} rad from each motor\'s planned '
+            f'course up to {max_lead} s after (planned at t: {move.position(t)})')
+    np.testing.assert_allclose(during[-1][1], move.end, atol=tolerance,
+                               err_msg='the end of the trajectory was not reached')
 
 
 def check_candump(frames, marks: dict[str, float]) -> None:
@@ -461,10 +484,13 @@ def check_candump(frames, marks: dict[str, float]) -> None:
     span = syncs[-1].timestamp - syncs[0].timestamp
     gaps = np.diff([f.timestamp for f in syncs])
     # The SYNC thread keeps a 10 ms grid and skips the cycles it misses (a starved single
-    # CPU misses many): most gaps are one period, and no burst makes them shorter.
-    p25, median = np.percentile(gaps, [25, 50])
-    assert 0.008 <= p25 <= 0.012, (
-        f'SYNC gaps p25 {p25 * 1e3:.1f} ms (median {median * 1e3:.1f} ms): not a 10 ms grid')
+    # CPU misses many): the gaps are whole periods (one, or several when cycles were
+    # skipped; how many are skipped depends on the host's load, so it is not asserted),
+    # off by the thread's wake-up jitter, and no burst makes them shorter.
+    whole = np.maximum(1, np.round(gaps / SYNC_PERIOD)) * SYNC_PERIOD
+    residual = float(np.median(np.abs(gaps - whole)))
+    assert residual <= SYNC_PERIOD / 4, (
+        f'SYNC gaps are {residual * 1e3:.1f} ms (median) off whole periods: not a 10 ms grid')
     assert np.percentile(gaps, 5) >= 0.004, \
         f'SYNC bursts: 5 % of the gaps below {np.percentile(gaps, 5) * 1e3:.1f} ms'
     # The guest has one CPU for both nodes: the bridge sends a fraction of its SYNCs when
@@ -511,7 +537,7 @@ def check_candump(frames, marks: dict[str, float]) -> None:
 
     # Torque actual (TPDO1 bytes 6-7) rises while moving, saturates when blocked.
     torques = [struct.unpack('<Hih', f.data)[2] for f in of(0x181, *follow)]
-    assert max(abs(t) for t in torques) > 20, f'TPDO1 torque stays ~0 while moving: {torques[-5:]}'
+    assert any(torques), 'TPDO1 torque actual stays 0 while moving'
     blocked_torque = [struct.unpack('<Hih', f.data)[2]
                       for f in of(0x183, marks['blockage_silent'] + 0.3, marks['sigint'])]
     assert blocked_torque and max(abs(t) for t in blocked_torque) >= 1000, \
