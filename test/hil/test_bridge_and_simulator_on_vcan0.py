@@ -78,8 +78,8 @@ HIL_PARAMETERS = f"""\
   ros__parameters:
     master_heartbeat_timeout_ms: {MASTER_HEARTBEAT_TIMEOUT_MS}
     state_change_timeout: {STATE_CHANGE_TIMEOUT}
-    sdo_timeout: 5.0
-    boot_timeout: 10.0
+    sdo_timeout: 10.0
+    boot_timeout: 30.0
 """
 #: Longest wait for a reaction the test is waiting for (a state on /diagnostics, a motor
 #: moving): an upper bound for a starved guest, not a tolerance.
@@ -335,8 +335,8 @@ def test_bridge_and_simulator_on_vcan0(can_channel, candump_records, python_proc
                 ('drive_sim', bus),
                 ('can_bridge', {**bus, 'master_heartbeat_timeout_ms': MASTER_HEARTBEAT_TIMEOUT_MS,
                                 'state_change_timeout': STATE_CHANGE_TIMEOUT,
-                                'sdo_timeout': 5.0,
-                                'boot_timeout': 10.0})):
+                                'sdo_timeout': 10.0,
+                                'boot_timeout': 30.0})):
             answer = call(get_parameters[node], GetParameters.Request(names=list(wanted)), 'get')
             values = dict(zip(wanted, map(parameter_value_to_python, answer.values)))
             assert values == wanted, f'{node} runs with {values}'

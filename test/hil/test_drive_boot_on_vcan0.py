@@ -62,10 +62,11 @@ HEARTBEAT_PERIOD_MS = 100              # config/drives.yaml heartbeat_period_ms 
 #: This test's consumer time of the master heartbeat (0x1016), as in the scenario test: a
 #: guest on a busy host stalls for hundreds of milliseconds.
 MASTER_HEARTBEAT_TIMEOUT_MS = 2000
-#: Generous SDO and boot-up time-outs, so a stalled guest makes the bridge wait rather
-#: than retry or fail: the sequence on the bus is then the same on every run.
-SDO_TIMEOUT = 5.0
-BOOT_TIMEOUT = 10.0
+#: The longest SDO and boot-up time-outs the bridge accepts, so a stalled guest makes it
+#: wait rather than retry or fail (a 6 s stall of the guest was seen with the host's cores
+#: saturated): the sequence on the bus is then the same on every run.
+SDO_TIMEOUT = 10.0
+BOOT_TIMEOUT = 30.0
 HIL_PARAMETERS = f"""\
 # test/hil/test_drive_boot_on_vcan0.py: time-outs for the UML guest (one starved CPU)
 /**:
@@ -85,7 +86,8 @@ COB_ID_INVALID = 0x80000000
 #: What a drive sends: EMCY, TPDO1..4, SDO responses, heartbeat (+ node id).
 DRIVE_COB_BASES = (0x080, 0x180, 0x280, 0x380, 0x480, 0x580, 0x700)
 
-pytestmark = pytest.mark.netns
+# A starved guest may take minutes; the deadlines bound each step.
+pytestmark = [pytest.mark.netns, pytest.mark.timeout(600)]
 
 
 def node_command(module: str, channel: str, hil_params: pathlib.Path) -> list[str]:
@@ -473,7 +475,7 @@ def test_bridge_boots_drives_on_vcan0(can_channel, candump_records, python_proce
 
     bridge_exit = sim_exit = None
     try:
-        spin_until(all_configured, STARTUP_TIMEOUT + 3 * BOOT_TIMEOUT,
+        spin_until(all_configured, STARTUP_TIMEOUT + BOOT_TIMEOUT,
                    "every drive's boot 'configured' on /diagnostics")
         first = {m: values(m) for m in (1, 2, 3)}
         for motor, v in first.items():
@@ -494,7 +496,7 @@ def test_bridge_boots_drives_on_vcan0(can_channel, candump_records, python_proce
             # Seen: its own boot-up after the power cycle and the one after the reset.
             return (v.get('boot') == 'configured' and int(v.get('boot-ups seen', 0))
                     >= boot_ups + 2)
-        spin_until(reconfigured, 10.0 + 2 * BOOT_TIMEOUT, 'drive 2 configured again')
+        spin_until(reconfigured, 10.0 + BOOT_TIMEOUT, 'drive 2 configured again')
         spin_until(lambda: operational_seen(marked, (2,)), 10.0,
                    'drive 2 operational again after the power cycle')
         second = values(2)
