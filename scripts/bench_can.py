@@ -19,13 +19,13 @@ node, and measures
   the bridge's middleware (message info) to that RPDO;
 - **frames per second** on the bus against the ~8,000 frames/s of a 1 Mbit/s bus, and
   the bus load from worst-case frame lengths;
-- **boot** (``--boot``, on by default): three simulated drives at their factory defaults,
+- **boot** (``--no-boot`` skips it): three simulated drives at their factory defaults,
   from ``BridgeMaster.start()`` (NMT reset communication of every drive) until
   ``wait_for_boot`` says all are configured and started, the first TPDO of all three
   drives, each drive's own ``boot_duration`` and its SDO transfers; ``--boots`` boots
   (default 10) in one process on the ``virtual`` bus and across processes on
   ``udp_multicast`` (a fresh simulator process per boot, as a power-on);
-- **bus load of the PDO layout** (``--bus-load``, on by default): frames/s measured with
+- **bus load of the PDO layout** (``--no-bus-load`` skips it): frames/s measured with
   three drives streaming at 500 Hz and 1 kHz, for the default layout (RPDO1 6 bytes,
   TPDO1 8 bytes: 7 frames per SYNC) and the old one (RPDO1 + TPDO1 + TPDO2, 6 bytes each:
   10 frames) in the same run, and the worst-case load in % of 1 Mbit/s with bit stuffing
