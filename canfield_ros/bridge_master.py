@@ -99,6 +99,8 @@ _TPDO_FIELDS = {ObjectAddress(0x6041): 'statusword', ObjectAddress(0x6064): 'pos
                 ObjectAddress(0x606C): 'velocity_counts',
                 ObjectAddress(0x6077): 'torque_per_mille'}
 _STATUSWORD = ObjectAddress(0x6041)
+# Feedback older than this many SYNC periods is stale in a cycle sample.
+_STALE_PERIODS = 1.5
 # CiA 402 homing mode: controlword bit 4 starts; statusword bits 10, 12, 13.
 _CW_HOMING_START = 1 << 4
 _SW_HOMING_ATTAINED = 1 << 12
@@ -438,6 +440,7 @@ class _Drive:
     previous_pdo_counts: int | None = None
     previous_pdo_time: float = -math.inf
     od: Any = None
+    wanted_since: float = math.inf
     homing_writes: tuple[ddesc.SdoWrite, ...] = ()
     # '' (not homing), 'configuring' (SDO), 'start' (controlword bit 4), 'finishing'.
     homing: str = ''
@@ -643,6 +646,9 @@ class BridgeMaster:
         self._running = False
         self._cycle = 0
         self._statistics = CycleStatistics()
+        self._enable_timeout = 2.0       # of the last enable/recover: how long a drive may take
+        self._resume_after_gap = False   # the SYNC thread skipped cycles: re-seat the stream
+        self._worst_lateness = 0.0       # since the last take_sync_lateness()
         self._next_heartbeat = 0.0
         self._pending_command_time: float | None = None
         self._cycle_condition = threading.Condition()
@@ -1130,10 +1136,13 @@ class BridgeMaster:
             start = received if start_time is None else start_time
             # Validation grows with the message: done before taking the lock the SYNC
             # thread needs every cycle (make_trajectory bounds the message's size).
-            trajectory = make_trajectory(start, times, positions, velocities,
-                                         self._stream.limits)
+            limits = self._stream.limits
+            trajectory = make_trajectory(start, times, positions, velocities, limits)
             with self._lock:
                 self._check_accepting()
+                if self._stream.limits is not limits:  # changed meanwhile: check again
+                    trajectory = make_trajectory(start, times, positions, velocities,
+                                                 self._stream.limits)
                 streamed = self._stream.set_trajectory(trajectory, received)
                 self._pending_command_time = _latency_start(received_at, received)
             return streamed
@@ -1159,6 +1168,8 @@ class BridgeMaster:
     def _submit(self, kind: str, timeout: float) -> _Request:
         request = _Request(kind, time.monotonic() + timeout)
         with self._lock:
+            if kind in ('enable', 'recover'):
+                self._enable_timeout = float(timeout)
             if not self.running or not self._running:
                 request.finish(False, 'the CAN master is not running')
             else:
@@ -1404,6 +1415,16 @@ class BridgeMaster:
         with self._lock:
             self._statistics.reset()
 
+    def take_sync_lateness(self) -> float:
+        """Worst lateness of the SYNC thread's wake-ups (s) since the last call; 0 if
+        never late. A stalled bridge process shows here, not as dead drives."""
+        worst, self._worst_lateness = self._worst_lateness, 0.0
+        return max(0.0, worst)
+
+    def receive_age(self) -> float:
+        """Seconds since the receive thread last handled a frame (inf: never)."""
+        return time.monotonic() - self._link.last_rx_time
+
     @property
     def sync_scheduling(self) -> str:
         """How the SYNC thread is scheduled, e.g. ``SCHED_FIFO priority 50`` or
@@ -1445,6 +1466,8 @@ class BridgeMaster:
                 time.sleep(remaining - _SPIN_SECONDS)
             now = clock()
             late = now - deadline
+            if late > self._worst_lateness:
+                self._worst_lateness = late
             if late >= period / 2 or deadline < last_sent + period / 4:
                 # Too late for this cycle: skip to the next deadline on the same grid
                 # (never drift) that is not too close to the last SYNC (never burst),
@@ -1452,6 +1475,8 @@ class BridgeMaster:
                 earliest = max(now, last_sent + period / 4)
                 skipped = max(1, math.ceil((earliest - deadline) / period))
                 self._statistics.record_missed(skipped)
+                if skipped >= 2:
+                    self._resume_after_gap = True
                 deadline += skipped * period
                 if self._throttle('missed-sync'):
                     self._logger.warning(describe_missed_syncs(late, period, skipped,
@@ -1523,8 +1548,27 @@ class BridgeMaster:
                     self._drop_out(d)
                 if d.wanted and d.cia402_state is cp.Cia402State.OPERATION_ENABLED:
                     d.reached = True
+                if not d.wanted or d.reached:
+                    d.wanted_since = math.inf
+                elif d.wanted_since == math.inf:
+                    d.wanted_since = now
+                elif now - d.wanted_since > self._enable_timeout and not d.dropped_out \
+                        and not d.homing:
+                    # Wanted enabled, never got there: the controller must know.
+                    state = d.cia402_state.name if d.cia402_state else 'no state reported'
+                    d.dropped_out = (f'not OPERATION ENABLED {now - d.wanted_since:.1f} s '
+                                     f'after enable ({state}): call recover')
                 if not d.running and math.isfinite(measured[d.motor]):
                     stream.reset_motor(d.motor, float(measured[d.motor]))
+            if self._resume_after_gap:
+                # The SYNC thread was stopped (the process late): the drives held their
+                # last targets and stand still. Restart each setpoint there at rest, so
+                # the stream accelerates under the limits instead of going on at the
+                # speed it had and leaving the drives a following error behind.
+                self._resume_after_gap = False
+                for d in self._drives:
+                    if d.running and math.isfinite(d.previous_setpoint):
+                        stream.reset_motor(d.motor, d.previous_setpoint)
             if stream.initialized:
                 # The RPDO sent now takes effect at the next SYNC.
                 setpoint, setpoint_velocity = stream.step(deadline + self.sync_period)
@@ -1559,14 +1603,20 @@ class BridgeMaster:
             streamed = np.array([
                 _angle_from_counts(d.units, d.target_counts) if d.target_counts is not None
                 else math.nan for d in self._drives])
+            # A drive whose last TPDO is older than 1.5 periods has not answered this SYNC:
+            # its velocity and torque are unknown now (NaN), not "at rest" (stale values
+            # are no evidence of a stall).
+            fresh = [now - d.pdo_time <= _STALE_PERIODS * self.sync_period
+                     for d in self._drives]
             sample = CycleSample(
                 cycle=self._cycle + 1, time=now, measured_position=measured,
                 measured_velocity=np.array([
                     d.velocity_counts / d.units.counts_per_radian
-                    if d.velocity_counts is not None else math.nan for d in self._drives]),
+                    if d.velocity_counts is not None and fresh[d.motor] else math.nan
+                    for d in self._drives]),
                 torque_per_mille=np.array([
-                    d.torque_per_mille if d.torque_per_mille is not None else math.nan
-                    for d in self._drives], dtype=np.float64),
+                    d.torque_per_mille if d.torque_per_mille is not None and fresh[d.motor]
+                    else math.nan for d in self._drives], dtype=np.float64),
                 setpoint=streamed,
                 setpoint_velocity=np.where(np.isfinite(streamed), setpoint_velocity, np.nan))
             return messages, sample, carried

@@ -12,6 +12,7 @@ import collections
 import enum
 import errno
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -101,6 +102,7 @@ class BusLink:
         self.frames_tx = 0
         self.bits_tx = 0
         self.bits_rx = 0
+        self.last_rx_time = -math.inf
         self._consecutive_send_errors = 0
         self._receive_error_since: float | None = None
         self._ever_opened = False
@@ -201,6 +203,7 @@ class BusLink:
         """Count one received frame (receiving works: a receive-error spell ends)."""
         self.frames_rx += 1
         self.bits_rx += frame_bits(min(msg.dlc, 8))
+        self.last_rx_time = time.monotonic()
         if self._receive_error_since is not None:
             self._receive_error_since = None
 

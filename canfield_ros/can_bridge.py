@@ -809,6 +809,8 @@ class CanBridgeNode(Node):
             ('following error (rad)', f'{drive.following_error:.6f}'),
             ('heartbeat age (s)', f'{drive.heartbeat_age:.3f}' if math.isfinite(
                 drive.heartbeat_age) else 'never'),
+            ('PDO age (s)', f'{drive.pdo_age:.3f}' if math.isfinite(drive.pdo_age)
+             else 'never'),
             ('boot-ups seen', str(drive.boot_count)),
             ('boot', drive.boot_state),
             ('boot message', drive.boot_message or '-'),
@@ -865,6 +867,10 @@ class CanBridgeNode(Node):
             ('SYNC period (s)', f'{self._values["sync_period"]:g}'),
             ('SYNC thread scheduling', self.master.sync_scheduling),
             ('SYNC cycles', str(bus.sync_cycles)), ('missed SYNCs', str(bus.missed_syncs)),
+            # The bridge's own lateness: a stalled bridge is not evidence against a drive.
+            ('SYNC lateness (s)', f'{self.master.take_sync_lateness():.3f}'),
+            ('receive thread age (s)', f'{age:.3f}' if math.isfinite(
+                age := self.master.receive_age()) else 'never'),
             ('frames rx', str(bus.frames_rx)), ('frames tx', str(bus.frames_tx)),
             ('mean bus load (worst-case bits)', f'{100.0 * load:.1f} %'),
             ('bad frames', str(bad_total)),

@@ -204,6 +204,107 @@ def test_master_refuses_commands_until_enabled_and_bad_configuration():
             BridgeMaster(**arguments)
 
 
+class MasterAndDrives:
+    """A BridgeMaster and a DriveSimulator on one virtual channel, no ROS."""
+
+    def __init__(self, **master_kwargs: Any) -> None:
+        from canfield_ros.bridge_master import BridgeMaster, DriveConfig
+        from canfield_ros.drive_sim import DriveSimulator
+        from canfield_ros.setpoint_stream import MotionLimits
+
+        channel = f'md-{uuid.uuid4().hex[:8]}'
+        self.sim = DriveSimulator(interface='virtual', channel=channel).start()
+        self.master = BridgeMaster(interface='virtual', channel=channel, bitrate=1_000_000,
+                                   drives=[DriveConfig(n, UNITS) for n in (1, 2, 3)],
+                                   limits=MotionLimits.uniform(0.35, 3.05, 2.0, 10.0),
+                                   sync_period=0.01, **master_kwargs)
+        self.master.start()
+        assert self.master.wait_for_boot(5.0), [d.boot_message
+                                                for d in self.master.drive_snapshots()]
+
+    def wait(self, predicate: Callable[[], bool], timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            assert time.monotonic() < deadline, f'timed out waiting for {what}'
+            time.sleep(0.005)
+
+    def close(self) -> None:
+        self.master.stop()
+        self.sim.stop()
+
+
+@pytest.fixture
+def master_and_drives():
+    made = []
+
+    def make(**kwargs):
+        made.append(MasterAndDrives(**kwargs))
+        return made[-1]
+    yield make
+    for item in made:
+        item.close()
+
+
+def test_after_a_sync_stall_the_stream_restarts_at_rest_and_no_drive_faults(master_and_drives):
+    # Issue 11: a bridge process stalled mid-slew (here the SYNC thread, by its lock) left
+    # the drives standing at their last targets while the stream went on at 2 rad/s on
+    # resume, so the drives lagged by more than their following-error window and faulted
+    # (EMCY 0x8611). After a gap the setpoints restart at rest and accelerate again.
+    md = master_and_drives()
+    master = md.master
+    assert master.enable(2.0).success
+    master.submit_target([2.9, 1.1, 2.9])
+    md.wait(lambda: abs(master.drive_snapshots()[0].setpoint_velocity) > 1.9, 2.0,
+            'full speed')
+    with master._lock:          # the SYNC thread stops here; the drives run on
+        time.sleep(0.3)
+        cycle = master.bus_snapshot().sync_cycles
+    speeds = []
+    for _ in range(5):
+        sample = master.wait_for_cycle(cycle, 1.0)
+        cycle = sample.cycle
+        speeds.append(float(np.max(np.abs(sample.setpoint_velocity))))
+    # The cycle held up by the stall still goes on at speed; the next ones start at rest.
+    assert min(speeds[:4]) < 0.5, speeds
+    time.sleep(0.5)
+    drives = master.drive_snapshots()
+    assert [d.cia402_state for d in drives] == [cp.Cia402State.OPERATION_ENABLED] * 3, [
+        (d.cia402_state, d.last_emcy) for d in drives]
+    assert master.bus_snapshot().missed_syncs >= 20
+    md.wait(lambda: np.allclose([d.position for d in master.drive_snapshots()],
+                                [2.9, 1.1, 2.9], atol=1e-3), 3.0, 'the slew ends')
+
+
+def test_a_drive_that_misses_a_sync_reports_unknown_velocity_and_torque(master_and_drives):
+    md = master_and_drives()
+    master = md.master
+    sample = master.wait_for_cycle(master.bus_snapshot().sync_cycles + 3, 1.0)
+    assert sample is not None and np.all(np.isfinite(sample.measured_velocity))
+    md.sim.drive(2).inject_heartbeat_loss(True)       # no TPDO from drive 2 any more
+    time.sleep(0.1)
+    sample = master.wait_for_cycle(master.bus_snapshot().sync_cycles, 1.0)
+    assert math.isnan(sample.measured_velocity[1]) and math.isnan(sample.torque_per_mille[1])
+    assert np.isfinite(sample.measured_velocity[[0, 2]]).all()
+    assert np.isfinite(sample.measured_position[1])   # the last position is still known
+    md.sim.drive(2).inject_heartbeat_loss(False)
+    md.wait(lambda: np.isfinite(master.wait_for_cycle(master.bus_snapshot().sync_cycles, 1.0)
+                                .measured_velocity[1]), 1.0, 'fresh feedback again')
+
+
+def test_a_drive_wanted_enabled_that_never_gets_there_is_reported(master_and_drives):
+    md = master_and_drives()
+    master = md.master
+    md.wait(lambda: all(d.cia402_state is not None for d in master.drive_snapshots()), 2.0,
+            'every drive reports its state')
+    md.sim.drive(3).inject_heartbeat_loss(True)       # its state can never be seen to change
+    outcome = master.enable(0.5)
+    assert not outcome.success and 'node 3' in outcome.message
+    md.wait(lambda: 'not OPERATION ENABLED' in master.drive_snapshots()[2].dropped_out, 2.0,
+            'the drive reported as dropped out')
+    assert 'call recover' in master.drive_snapshots()[2].dropped_out
+    assert [d.dropped_out for d in master.drive_snapshots()[:2]] == ['', '']
+
+
 class Harness:
     """Simulator, bridge, probe node and frame recorder on one virtual channel."""
 
