@@ -218,10 +218,12 @@ def run_boot(plan: BootPlan, sdo: SdoChannel, *, send_nmt: Callable[[cp.NmtComma
     """
     node = sdo.node_id
     start = clock()
-    transfers_before = sdo.transfers
+    # This boot's own transfers (not sdo.transfers: a superseded boot of the same drive
+    # may still complete the transfer it was waiting for).
+    done = 0
 
     def result(success: bool, message: str) -> BootResult:
-        return BootResult(success, message, sdo.transfers - transfers_before, clock() - start)
+        return BootResult(success, message, done, clock() - start)
 
     try:
         bootup.clear()
@@ -236,15 +238,19 @@ def run_boot(plan: BootPlan, sdo: SdoChannel, *, send_nmt: Callable[[cp.NmtComma
         for read in plan.checks:
             if cancelled():
                 raise BootCancelled(f'node {node}: boot superseded')
-            _check(read, sdo.upload(read), node)
+            value = sdo.upload(read)
+            done += 1
+            _check(read, value, node)
         for write in plan.writes:
             if cancelled():
                 raise BootCancelled(f'node {node}: boot superseded')
             sdo.download(write)
+            done += 1
         for read in plan.verify:
             if cancelled():
                 raise BootCancelled(f'node {node}: boot superseded')
             value = sdo.upload(read)
+            done += 1
             if value != read.expected:
                 raise BootError(f'node {node}: {read.purpose} ({read.address}) reads back '
                                 f'{value}, {read.expected} was written')

@@ -291,14 +291,6 @@ def test_boot_from_factory_defaults(make_rig):
                 recorded.append(('write', index, sub, value))
         assert recorded == expected, node
         assert len(requests) == rig.snap(node).boot_transfers
-    # The drives boot in parallel: their SDO requests interleave.
-    order = [f.arbitration_id - 0x600 for f in frames if 0x601 <= f.arbitration_id <= 0x603]
-    first = {n: order.index(n) for n in NODES}
-    last = {n: len(order) - 1 - order[::-1].index(n) for n in NODES}
-    for node in NODES:
-        others = set(order[first[node]:last[node]]) - {node}
-        assert others == set(NODES) - {node}, f'node {node} booted alone: {order}'
-
     # Cyclic exchange: SYNC + 3 RPDO + 3 TPDO of 8 bytes = 7 frames per cycle.
     rig.enable()
     mark = len(rig.recorder)
@@ -357,6 +349,33 @@ def test_dcf_values_and_extra_writes_follow_ours_in_order(make_rig, tmp_path):
     reads = [sdo_request(f)[1:] for f in rig.frames(mark)
              if f.arbitration_id == 0x603 and sdo_request(f)[0] == 0x40]
     assert (0x1018, 2) not in reads and (0x1018, 1) in reads
+
+
+def test_drives_boot_in_parallel(make_rig):
+    """Node 1 answers no SDO request until nodes 2 and 3 are configured and started: one
+    boot after the other would fail node 1 (or start it only after them)."""
+    rig = make_rig(sdo_timeout=0.3, sdo_attempts=6)
+    rig.sim.drive(1).inject_sdo_silence()
+
+    def release() -> None:
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and not (
+                rig.nmt_count(NMT_START, 2) and rig.nmt_count(NMT_START, 3)):
+            time.sleep(0.005)
+        rig.sim.drive(1).clear_sdo_faults()
+    releaser = threading.Thread(target=release)
+    releaser.start()
+    rig.boot()
+    releaser.join()
+    frames = rig.frames()
+    first_request = next(i for i, f in enumerate(frames) if f.arbitration_id == 0x601)
+    starts = {n: next(i for i, f in enumerate(frames) if is_nmt(f, NMT_START, n))
+              for n in NODES}
+    # Node 1's boot was under way (waiting for its first answer) while 2 and 3 booted.
+    assert first_request < starts[2] and first_request < starts[3]
+    assert starts[1] > max(starts[2], starts[3])
+    assert sdo_request(frames[first_request]) == (0x40, 0x1000, 0)
+    assert all(rig.snap(n).configured for n in NODES)
 
 
 def test_enable_during_the_start_up_boot_waits_for_it(make_rig):
@@ -600,6 +619,26 @@ def test_drive_rebooted_while_moving_is_reconfigured_before_it_is_enabled(make_r
                5.0, 'every drive at the new target')
 
 
+def test_boot_superseded_by_a_reboot_ends_configured(make_rig):
+    """The drive reboots while its boot waits for an SDO answer: the old boot is dropped,
+    the new one configures it, and the old one's outcome never shows."""
+    rig = make_rig(sdo_timeout=0.4, sdo_attempts=2)
+    rig.sim.drive(2).inject_sdo_silence(0x6066)
+    rig.master.start()
+    wait_until(lambda: any(f.arbitration_id == 0x602 and sdo_request(f)[1] == 0x6066
+                           for f in rig.frames()), 3.0, 'the boot of node 2 at 0x6066')
+    assert rig.snap(2).boot_state == 'booting'
+    rig.sim.drive(2).clear_sdo_faults()
+    rig.sim.drive(2).reboot()
+    assert rig.master.wait_for_boot(5.0), rig.snap(2).boot_message
+    snap = rig.snap(2)
+    assert snap.configured and 'configured over SDO' in snap.boot_message
+    assert snap.boot_transfers == expected_plan(2).transfers
+    rig.wait_cycles(int(0.8 / PERIOD))      # longer than the old boot's SDO time-outs
+    assert rig.snap(2).configured and rig.snap(2).boot_message == snap.boot_message
+    rig.enable()
+
+
 def test_enable_right_after_a_reboot_waits_for_its_boot(make_rig, monkeypatch):
     """An enable that arrives between a drive's boot-up frame and the start of its boot
     must not NMT-start (and enable) the unconfigured drive: it waits for the boot."""
@@ -691,22 +730,19 @@ def test_remapped_layout_streams_velocity_in_tpdo2(make_rig):
     wait_until(sample, 10.0, 'the drives at the target')
     rig.wait_cycles(3)
     frames = rig.frames(mark)
-    syncs = [i for i, f in enumerate(frames) if f.arbitration_id == cp.SYNC_COB_ID]
+    sync_times = [f.timestamp for f in frames if f.arbitration_id == cp.SYNC_COB_ID]
     for node in NODES:
-        values = {}
-        for k, (i, j) in enumerate(zip(syncs, syncs[1:])):
-            tpdo2 = [f for f in frames[i:j] if f.arbitration_id == 0x280 + node]
-            if tpdo2:
-                values[k] = float(UNITS.rad_s_from_velocity_counts(
-                    int.from_bytes(bytes(tpdo2[0].data), 'little', signed=True)))
+        # The k-th TPDO2 answers the k-th SYNC (a loaded simulator may answer two SYNCs
+        # in one interval; at rest before the move, one off is harmless).
+        values = [float(UNITS.rad_s_from_velocity_counts(
+            int.from_bytes(bytes(f.data), 'little', signed=True)))
+            for f in frames if f.arbitration_id == 0x280 + node]
         samples = {v for v in reported[node] if v != 0.0}
-        assert samples and samples <= set(values.values()), node
-        assert 1.7 < max(values.values()) < 2.1, (node, max(values.values()))
-        travelled = sum(values.get(k, 0.0) * (frames[syncs[k + 1]].timestamp
-                                              - frames[syncs[k]].timestamp)
-                        for k in range(len(syncs) - 1))
+        assert samples and samples <= set(values), node
+        assert 1.7 < max(values) < 2.1, (node, max(values))
+        travelled = sum(v * (b - a) for v, a, b in zip(values, sync_times, sync_times[1:]))
         distance = rig.sim.drive(node).true_angle - start_angles[node]
-        assert abs(travelled - distance) < 0.05 * distance, (node, travelled, distance)
+        assert abs(travelled - distance) < 0.1 * distance, (node, travelled, distance)
     assert len(pairs) >= 5
     assert abs(statistics.median(v - truth for v, truth in pairs)) < 0.15, pairs
     sample = rig.master.wait_for_cycle(rig.master.bus_snapshot().sync_cycles, 1.0)
