@@ -12,7 +12,6 @@ import os
 import threading
 from typing import Any, Mapping
 
-from rclpy._rclpy_pybind11 import RCLError
 from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
@@ -116,8 +115,9 @@ class CanfieldSystem:
                 self.executor.spin_once(timeout_sec=0.05)
         except ExternalShutdownException:
             pass  # the context was shut down under us: normal at exit
-        except RCLError:
-            # Ctrl-C can shut the context down while the wait set is being built.
+        except RuntimeError:
+            # Ctrl-C can shut the context down while the wait set is being built (rclpy
+            # raises its RCLError, a RuntimeError); anything else while it is up is a bug.
             if self.executor.context.ok():
                 raise
 

@@ -106,7 +106,6 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -765,9 +764,11 @@ class CanBridgeNode(Node):
                 if signature != last_signature:
                     last_signature = signature
                     self._publish_diagnostics()
-            except _rclpy.RCLError:
+            except RuntimeError:
+                # rclpy's RCLError/InvalidHandle (RuntimeErrors) once the context is shut
+                # down (e.g. SIGINT) before destroy_node stopped us; a bug otherwise.
                 if not self.context.ok():
-                    return  # shut down (e.g. SIGINT) before destroy_node stopped us
+                    return
                 raise
 
     def _drive_signature(self) -> tuple:
