@@ -15,10 +15,16 @@ import pytest
 from canfield_ros import kinematics as kin
 from canfield_ros.config import load_geometry_and_limits
 
-EXECUTABLE = shutil.which("canfield-kin", path=str(Path(sys.executable).parent)) or shutil.which(
-    "canfield-kin"
-)
-pytestmark = pytest.mark.skipif(EXECUTABLE is None, reason="canfield-kin is not installed")
+EXECUTABLE = shutil.which("canfield-kin", path=str(Path(sys.executable).parent))
+
+
+@pytest.fixture(autouse=True)
+def installed():
+    """The console script is part of the package: missing, the install is broken (a
+    failure, not a skip that reads as "passed")."""
+    assert EXECUTABLE is not None, (f"canfield-kin is not installed beside {sys.executable}: "
+                                    "pip install -e . (scripts/setup_env.sh)")
+
 GEOMETRY, LIMITS = load_geometry_and_limits()
 
 
