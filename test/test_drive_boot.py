@@ -432,7 +432,7 @@ def _handle(rig: Rig):
 FAILURES: dict[str, tuple[Callable, Callable, tuple[str, ...], dict[str, Any]]] = {
     'no_boot': (lambda rig, p: _handle(rig).power_loss(),
                 lambda rig, p: _handle(rig).reboot(),
-                ('did not boot', '0x702'), {'boot_timeout': 0.3}),
+                ('did not boot', '0x702'), {'boot_timeout': 0.5}),
     'device_type': (lambda rig, p: _tamper_device_type(rig, True),
                     lambda rig, p: _tamper_device_type(rig, False),
                     ('not a CiA 402 drive', '0x1000', '0x00020191', '401'), {}),
@@ -447,7 +447,7 @@ FAILURES: dict[str, tuple[Callable, Callable, tuple[str, ...], dict[str, Any]]] 
     'sdo_silence': (lambda rig, p: _handle(rig).inject_sdo_silence(0x6066),
                     lambda rig, p: _handle(rig).clear_sdo_faults(),
                     ('0x6066:00', 'no SDO answer', '2 attempt(s)'),
-                    {'sdo_timeout': 0.05, 'sdo_attempts': 2}),
+                    {'sdo_timeout': 0.2, 'sdo_attempts': 2}),
     'read_back': (lambda rig, p: _clamp_window(rig, True),
                   lambda rig, p: _clamp_window(rig, False),
                   ('reads back', '0x6065:00', 'reads back 1000', f'{WINDOW_COUNTS} was written'),
