@@ -18,6 +18,11 @@ Subscribed
     empty), executed as a constant-plunge slew at the current plunge.
 ``joint_states`` (sensor_msgs/JointState, sensor data)
     Measured base angles theta1..3 from the CAN bridge.
+``/diagnostics`` (diagnostic_msgs/DiagnosticArray, best effort)
+    The CAN bridge's drive statuses (``<bridge>: motor<i>``, key ``CiA 402 state``): while
+    the controller is enabled, a drive (of a motor that is not stuck) reported out of
+    OPERATION ENABLED makes it stop and hold; after ``DRIVE_ENABLE_GRACE`` commands are
+    refused, naming the drive, until it is reported enabled again.
 ``fault`` (diagnostic_msgs/DiagnosticStatus, transient local)
     From the fault monitor: level ERROR with ``motor``, ``stuck_angle`` (rad) and
     ``cause`` enters degraded mode; level OK leaves it. ``faulted_motors`` (a drive fault,
@@ -45,12 +50,13 @@ Services (std_srvs/Trigger): ``enable``, ``disable``, ``stop``, ``home``.
 from __future__ import annotations
 
 import math
+import re
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from numpy.typing import NDArray
 from rcl_interfaces.msg import (
@@ -69,7 +75,13 @@ from visualization_msgs.msg import MarkerArray
 
 from canfield_ros.runner import run_node
 from canfield_ros.parameters import GEOMETRY_PARAMETERS
-from canfield_ros.qos import COMMAND_QOS, FEEDBACK_QOS, LATCHED_QOS, MARKER_QOS, TRAJECTORY_QOS
+from canfield_ros.qos import (
+    COMMAND_QOS,
+    FEEDBACK_QOS,
+    LATCHED_QOS,
+    MARKER_QOS,
+    TRAJECTORY_QOS,
+)
 from canfield_ros.kinematics import (
     Geometry,
     Limits,
@@ -105,9 +117,18 @@ from canfield_ros.ros_conversions import (
 
 __all__ = [
     "DEFAULT_PARAMETERS",
+    "DRIVE_ENABLE_GRACE",
     "ControllerNode",
     "main",
 ]
+
+#: How long a drive may be reported out of OPERATION ENABLED while the controller is
+#: enabled before commands are refused (s): longer than the bridge's report of an enable
+#: takes to arrive, short against a user's next command.
+DRIVE_ENABLE_GRACE = 0.5
+
+#: Name of a drive status of the CAN bridge on /diagnostics (``<bridge>: motor<i>``).
+_DRIVE_STATUS_NAME = re.compile(r": motor([1-3])$")
 
 #: Parameter defaults; equal to config/geometry.yaml and config/controller.yaml.
 DEFAULT_PARAMETERS: dict[str, Any] = {
@@ -279,6 +300,10 @@ class ControllerNode(Node):
         self._faults: dict[int, tuple[float, str]] = {}
         # Drive faults from the fault monitor (motor -> description): hold while any.
         self._drive_faults: dict[int, str] = {}
+        # Motor -> (CiA 402 state reported by the bridge, time.monotonic() since when it is
+        # not OPERATION_ENABLED or None).
+        self._drive_states: dict[int, tuple[str, float | None]] = {}
+        self._enabled_at = -math.inf
         self._last_status: dict[str, Any] = {"last_command": "none", "result": "none", "reason": ""}
 
         self._trajectory_pub = self.create_publisher(JointTrajectory, "joint_trajectory", TRAJECTORY_QOS)
@@ -294,6 +319,10 @@ class ControllerNode(Node):
         self.create_subscription(Vector3Stamped, "command/direction", self._on_direction, COMMAND_QOS)
         self.create_subscription(JointState, "joint_states", self._on_joint_states, FEEDBACK_QOS)
         self.create_subscription(DiagnosticStatus, "fault", self._on_fault, LATCHED_QOS)
+        # Best effort on purpose: a reliable reader that dies (SIGKILL) can block the bridge's
+        # reliable /diagnostics writer, and with it the bridge's SYNC thread (seen: 1 s, every
+        # drive faulted). The bridge republishes its drive statuses every diagnostics_period.
+        self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, FEEDBACK_QOS)
 
         self.create_service(Trigger, "enable", self._on_enable)
         self.create_service(Trigger, "disable", self._on_disable)
@@ -413,6 +442,13 @@ class ControllerNode(Node):
             described = "; ".join(f"motor {m}: {text}" for m, text in sorted(self._drive_faults.items()))
             self._reject(scheme, command, f"holding on a drive fault ({described}): recover the drive "
                          "(the bridge's recover service) first")
+            return None
+        not_enabled = self._drives_not_enabled()
+        if not_enabled:
+            described = ", ".join(f"motor {m} ({state}, {age:.2f} s)"
+                                  for m, (state, age) in sorted(not_enabled.items()))
+            self._reject(scheme, command, f"drives not OPERATION ENABLED: {described}; enable them "
+                         "(the bridge's enable or recover service) first")
             return None
         now = self._now()
         try:
@@ -558,6 +594,50 @@ class ControllerNode(Node):
             level_now = DiagnosticStatus.OK if not stuck else DiagnosticStatus.ERROR
             self._publish_status(level_now, f"{self.mode}: motor {cleared} cleared")
 
+    def _on_diagnostics(self, message: DiagnosticArray) -> None:
+        """Track the CiA 402 state of each drive the bridge reports; hold when one leaves
+        OPERATION ENABLED while the controller is enabled."""
+        left = []
+        now = time.monotonic()
+        for status in message.status:
+            match = _DRIVE_STATUS_NAME.search(status.name)
+            if match is None:
+                continue
+            state = next((kv.value for kv in status.values if kv.key == "CiA 402 state"), None)
+            if state is None:
+                continue
+            motor = int(match.group(1))
+            previous = self._drive_states.get(motor)
+            if state == "OPERATION_ENABLED":
+                self._drive_states[motor] = (state, None)
+                continue
+            since = previous[1] if previous is not None and previous[1] is not None else now
+            self._drive_states[motor] = (state, since)
+            if previous is not None and previous[0] == "OPERATION_ENABLED":
+                left.append((motor, state))
+        left = [(m, state) for m, state in left if m not in self._planner.stuck_motors]
+        if left and self._enabled:
+            described = ", ".join(f"motor {m} now {state}" for m, state in left)
+            self.get_logger().error(f"drive left OPERATION ENABLED ({described}): stopping and holding")
+            self._hold_after_fault()
+            self._last_status = {"last_command": "drive state", "result": "holding",
+                                 "reason": f"drive left OPERATION ENABLED: {described}"}
+            self._publish_status(DiagnosticStatus.ERROR, f"holding: drive left OPERATION ENABLED ({described})")
+
+    def _drives_not_enabled(self) -> dict[int, tuple[str, float]]:
+        """Motors (not stuck) reported out of OPERATION ENABLED for longer than
+        ``DRIVE_ENABLE_GRACE`` while the controller is enabled: motor -> (state, s)."""
+        now = time.monotonic()
+        stuck = self._planner.stuck_motors
+        result = {}
+        for motor, (state, since) in self._drive_states.items():
+            if since is None or motor in stuck:
+                continue
+            age = now - max(since, self._enabled_at)
+            if age > DRIVE_ENABLE_GRACE:
+                result[motor] = (state, age)
+        return result
+
     def _on_drive_faults(self, faults: dict[int, str]) -> None:
         """A drive fault (not a stuck motor): stop and hold, refuse commands until it clears.
 
@@ -620,6 +700,7 @@ class ControllerNode(Node):
             self._publish_status(DiagnosticStatus.WARN, response.message)
             return response
         self._enabled = True
+        self._enabled_at = time.monotonic()
         self._plan = None  # the next motion starts from the measured position
         response.success, response.message = True, "enabled"
         self._last_status = {"last_command": "enable", "result": "accepted", "reason": ""}

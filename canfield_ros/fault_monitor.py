@@ -11,7 +11,7 @@ Subscriptions:
 - ``joint_states`` and ``joint_setpoints`` (sensor_msgs/JointState, sensor-data QoS): the
   CAN bridge's measured and streamed values of each SYNC cycle; the two messages of a
   cycle carry the same ``header.stamp`` and are paired on it.
-- ``/diagnostics`` (diagnostic_msgs/DiagnosticArray): the drive statuses
+- ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, best effort): the drive statuses
   ``<bridge>: motor<i>`` of the bridge (CiA 402 state, statusword, controlword, last
   EMCY, heartbeat age); other statuses are ignored.
 
@@ -257,8 +257,12 @@ class FaultMonitorNode(Node):
                                  FEEDBACK_QOS)
         self.create_subscription(JointState, 'joint_setpoints', self._on_joint_setpoints,
                                  FEEDBACK_QOS)
+        # Best effort on purpose: a reliable reader that dies (SIGKILL) can block the bridge's
+        # reliable /diagnostics writer and with it the bridge's SYNC thread (seen with the
+        # controller: 1 s, every drive faulted). The bridge republishes its drive statuses
+        # every diagnostics_period (0.1 s) and on every change.
         self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics,
-                                 DIAGNOSTICS_QOS)
+                                 FEEDBACK_QOS)
         self.create_service(Trigger, 'clear_fault', self._on_clear_fault)
         self.create_timer(float(values['diagnostics_period']), self._publish_diagnostics)
         self.create_timer(LATENESS_CHECK_PERIOD, self._check_own_lateness)

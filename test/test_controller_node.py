@@ -372,6 +372,52 @@ def test_extreme_but_valid_directions_are_executed(system, vector, tilt):
     np.testing.assert_allclose(float(forward_kinematics(GEOMETRY, target).tilt), tilt, atol=1e-9)
 
 
+def publish_drive_states(s, states) -> None:
+    """The bridge's /diagnostics drive statuses, one CiA 402 state per motor."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    publisher = getattr(s.probe, "diagnostics_pub", None)
+    if publisher is None:
+        publisher = s.probe.diagnostics_pub = s.probe.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        assert s.spin(lambda: publisher.get_subscription_count() > 0)
+    publisher.publish(DiagnosticArray(status=[
+        DiagnosticStatus(name=f"canfield/can_bridge: motor{motor}",
+                         values=[KeyValue(key="CiA 402 state", value=state)])
+        for motor, state in enumerate(states, start=1)]))
+
+
+def test_a_drive_not_operation_enabled_stops_the_controller(system):
+    """Issue 11, item 3: every drive that is not operation enabled while the controller is
+    enabled reaches the controller: it holds, then refuses commands naming the drive."""
+    s = system
+    assert s.call("enable").success
+    publish_drive_states(s, ["OPERATION_ENABLED"] * 3)
+    message = command_and_wait(s, lambda: s.probe.send("base_angles", HOME + 0.4))
+    count = len(s.probe.trajectories)
+    # Mid-motion, drive 2 drops out (a reboot: the bridge reports no state machine yet).
+    publish_drive_states(s, ["OPERATION_ENABLED", "unknown", "OPERATION_ENABLED"])
+    assert s.spin(lambda: len(s.probe.trajectories) > count)  # the hold
+    hold = arrays(s.probe.trajectories[-1])
+    assert np.all(hold[2][-1] == 0.0)  # it brakes to rest
+    assert s.spin(lambda: "holding" in s.probe.statuses[-1].message)
+    # Within DRIVE_ENABLE_GRACE a command still goes (an enable report may lag); after it,
+    # commands are refused with the drive named.
+    from canfield_ros.controller import DRIVE_ENABLE_GRACE
+    s.spin(lambda: False, DRIVE_ENABLE_GRACE + 0.1)
+    statuses = len(s.probe.statuses)
+    s.probe.send("base_angles", HOME)
+    assert s.spin(lambda: len(s.probe.statuses) > statuses)
+    status = last_status(s.probe)
+    assert status["result"] == "rejected", status
+    assert "motor 2 (unknown" in status["reason"] and "OPERATION ENABLED" in status["reason"]
+    # Enabled again: accepted.
+    publish_drive_states(s, ["OPERATION_ENABLED"] * 3)
+    s.spin(lambda: False, 0.1)
+    message = command_and_wait(s, lambda: s.probe.send("base_angles", HOME))
+    assert last_status(s.probe)["result"] == "accepted"
+    np.testing.assert_allclose(arrays(message)[1][-1], HOME, atol=1e-12)
+
+
 def test_near_singularity_is_rejected(system):
     s = system
     assert s.call("enable").success
