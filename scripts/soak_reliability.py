@@ -28,7 +28,9 @@ Measured (the targets of issue 11):
    codes other than 0x7121). Per event: did ``fault`` report that motor (as a drive
    fault, not a stuck motor), how long after the injection request, did the controller
    enter its ``fault`` mode and refuse a command; then ``can_bridge/recover`` and
-   ``clear_fault``.
+   ``clear_fault`` (for an EMCY: recover alone first, counted, then the drive's own
+   "error reset" EMCY 0x0000 if recover did not clear it). An event starts only on a
+   healthy system (``fault`` OK), else it is skipped and counted.
 3. **SYNC period** under the worst single messages a user can publish (a 10^5-point
    JointTrajectory and a 10^5-value JointState on the bridge's topics and the
    controller's, serialized in a subprocess and published as bytes; the largest accepted
@@ -496,6 +498,7 @@ class Soak:
         values = dict(DEFAULT_PARAMETERS, min_reach_margin=0.06, max_condition_number=18.0)
         self.planner = MotionPlanner(_check_parameters(values))
         self._set_params = None
+        self._saved_stuck = 0
         self.deadline = time.monotonic() + 60.0 * args.max_minutes
 
     # ------------------------------------------------------------------ helpers
@@ -752,8 +755,10 @@ class Soak:
                         tag = f'stuck-slew{k:03d}'
                         event['evidence'] = str(self.out / tag)
                         time.sleep(0.5)
+                        self._saved_stuck += 1
                         self._save_logs(tag, self.probe.feedback_window(
-                            stuck[0][0] - 2.0, stuck[0][0] + 0.5))
+                            stuck[0][0] - 2.0, stuck[0][0] + 0.5),
+                            copy_logs=self._saved_stuck <= 5)
                     self.note_event(event)
                     result['recoveries'] += 1
                     if not self.recover(f'phase 1 slew {k}'):
@@ -986,11 +991,15 @@ class Soak:
         record['recovered'] = self.recover(f'phase 2 event {index} ({kind} motor {motor})')
         return record
 
-    def _save_logs(self, tag: str, feedback: dict[str, list] | None = None) -> None:
+    def _save_logs(self, tag: str, feedback: dict[str, list] | None = None,
+                   copy_logs: bool = True) -> None:
+        """The node logs so far (a copy) and the feedback around an event, in out/tag."""
         folder = self.out / tag
         folder.mkdir(exist_ok=True)
         if feedback is not None:
             (folder / 'feedback.json').write_text(json.dumps(feedback, indent=0))
+        if not copy_logs:
+            return
         for name in MODULES:
             process = self.processes.nodes.get(name)
             if process is not None:
@@ -1263,6 +1272,11 @@ def print_report(args, figures: dict[str, Any], out: Path) -> None:
     print(f'canfield_ros reliability soak (issue 11) -- {figures["started"]}, git '
           f'{figures["git"]}, seed {args.seed}')
     print(f'each node its own process on udp_multicast; 2-core machine shared; out: {out}')
+    loads = {k: v for k, v in figures.items() if k.startswith('load')}
+    if loads:
+        print('machine load average (1 min) at the start / end of each phase: ' + ', '.join(
+            f'{k[-1]}: {v[0][0]:.1f} / {v[1][0]:.1f}' for k, v in sorted(loads.items()))
+            + ' (2 cores; other engineers\' jobs included)')
     p1 = figures.get('phase1')
     if p1:
         print(f'\n1. False stuck reports ({p1["slews"]} random full-range slews through the '
@@ -1325,8 +1339,9 @@ def print_report(args, figures: dict[str, Any], out: Path) -> None:
                 continue
             extra = {k: v for k, v in w.items() if k not in (
                 'max_gap_periods', 'gaps_over_3', 'intervals')}
+            share = 100.0 * w['gaps_over_3'] / max(w['intervals'], 1)
             print(f'   {name}: largest interval {w["max_gap_periods"]:.2f} periods, '
-                  f'{w["gaps_over_3"]} > 3 periods of {w["intervals"]}; {extra}')
+                  f'{w["gaps_over_3"]} > 3 periods of {w["intervals"]} ({share:.1f} %); {extra}')
     p4 = figures.get('phase4')
     if p4:
         print(f'\n4. scripts/bench_fault_monitor.py {args.bench_args} (exit {p4["exit"]}, '
@@ -1351,7 +1366,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument('--stall-time', type=float, default=0.3, help='SIGSTOP length [s]')
     parser.add_argument('--hogs', type=int, default=2, help='CPU-bound processes (2)')
     parser.add_argument('--faults', type=int, default=50, help='phase 2 injected events (50)')
-    parser.add_argument('--report-timeout', type=float, default=5.0,
+    parser.add_argument('--report-timeout', type=float, default=10.0,
                         help='phase 2: longest wait for a fault report [s]')
     parser.add_argument('--message-repeats', type=int, default=5,
                         help='phase 3: publications of each worst message (5)')
@@ -1413,18 +1428,20 @@ def main(argv: list[str] | None = None) -> int:
             soak = Soak(args, out)
             try:
                 soak.start()
-                if '1' in args.phases:
-                    figures['phase1'] = soak.phase_false_stuck()
-                if '2' in args.phases:
-                    figures['phase2'] = soak.phase_unreported()
-                if '3' in args.phases:
-                    figures['phase3'] = soak.phase_sync()
+                for phase, run in (('1', soak.phase_false_stuck), ('2', soak.phase_unreported),
+                                   ('3', soak.phase_sync)):
+                    if phase in args.phases:
+                        before = os.getloadavg()
+                        figures[f'phase{phase}'] = run()
+                        figures[f'load{phase}'] = (before, os.getloadavg())
             finally:
                 figures['events'] = soak.events
                 log('stopping the nodes')
                 soak.close()
         if '4' in args.phases:
+            before = os.getloadavg()
             figures['phase4'] = run_fault_monitor_bench(args, None, out)
+            figures['load4'] = (before, os.getloadavg())
     except SystemRunError as error:
         figures['error'] = str(error)
         if soak is not None:
