@@ -31,6 +31,10 @@ from canfield_ros.drive_description import (BootPlan, SdoRead, SdoWrite, describ
 __all__ = ['BootError', 'BootResult', 'SdoChannel', 'run_boot']
 
 
+# SDO server command specifiers (bits 5-7) of answers that name their object.
+_INITIATE_OR_ABORT = frozenset({0x40, 0x60, 0x80})
+
+
 class BootError(RuntimeError):
     """A drive's boot failed; the message says what, on which object, and why."""
 
@@ -105,10 +109,25 @@ class SdoChannel:
         self._lock = threading.Lock()
         self.transfers = 0
         self.active = False
+        self.stale_responses = 0
+        self._current: tuple[int, int] | None = None
 
     def on_response(self, msg: can.Message) -> None:
-        """Feed one frame of 0x580 + id (from the dispatcher thread)."""
-        self._client.on_response(msg.arbitration_id, bytes(msg.data), msg.timestamp)
+        """Feed one frame of 0x580 + id (from the dispatcher thread).
+
+        An initiate response or abort that names another object than the transfer under
+        way is a late answer to an earlier, retried request: it is dropped (and counted in
+        :attr:`stale_responses`). canopen's client does not check the object of an
+        expedited download's answer, so such an answer would acknowledge the next write,
+        and every answer after it would be one transfer off.
+        """
+        data = bytes(msg.data)
+        current = self._current
+        if current is not None and len(data) >= 4 and data[0] & 0xE0 in _INITIATE_OR_ABORT:
+            if (int.from_bytes(data[1:3], 'little'), data[3]) != current:
+                self.stale_responses += 1
+                return
+        self._client.on_response(msg.arbitration_id, data, msg.timestamp)
 
     def _describe(self, error: Exception, what: str) -> BootError:
         if isinstance(error, SdoAbortedError):
@@ -124,13 +143,13 @@ class SdoChannel:
         """Read one integer object (expedited or segmented, as the drive answers)."""
         what = f'SDO read of {read.address} ({read.purpose})'
         with self._lock:
-            self.active = True
+            self._begin(read.address.index, read.address.subindex)
             try:
                 data = self._client.upload(read.address.index, read.address.subindex)
             except (SdoAbortedError, SdoCommunicationError, can.CanError, OSError) as error:
                 raise self._describe(error, what) from error
             finally:
-                self.active = False
+                self._end()
             self.transfers += 1
         if len(data) < read.size:
             raise BootError(f'{what}: node {self.node_id} answered {len(data)} bytes, '
@@ -141,13 +160,13 @@ class SdoChannel:
         """Read any object as raw bytes (segmented for long ones)."""
         what = f'SDO read of {format_address(index, subindex)}'
         with self._lock:
-            self.active = True
+            self._begin(index, subindex)
             try:
                 data = self._client.upload(index, subindex)
             except (SdoAbortedError, SdoCommunicationError, can.CanError, OSError) as error:
                 raise self._describe(error, what) from error
             finally:
-                self.active = False
+                self._end()
             self.transfers += 1
         return data
 
@@ -161,14 +180,22 @@ class SdoChannel:
         """Write raw bytes (expedited up to 4 bytes, segmented above or when forced)."""
         what = what or f'SDO write of {format_address(index, subindex)}'
         with self._lock:
-            self.active = True
+            self._begin(index, subindex)
             try:
                 self._client.download(index, subindex, data, force_segment=force_segment)
             except (SdoAbortedError, SdoCommunicationError, can.CanError, OSError) as error:
                 raise self._describe(error, what) from error
             finally:
-                self.active = False
+                self._end()
             self.transfers += 1
+
+    def _begin(self, index: int, subindex: int) -> None:
+        self._current = (index, subindex)
+        self.active = True
+
+    def _end(self) -> None:
+        self.active = False
+        self._current = None
 
 
 def _check(read: SdoRead, value: int, node_id: int) -> None:
