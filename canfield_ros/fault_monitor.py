@@ -119,13 +119,13 @@ _THRESHOLD_DESCRIPTIONS = {
     'following_error_window': '|setpoint - measured| beyond which the following error '
                               'counts as stall evidence [rad]',
     'following_error_timeout': 'How long the following error must persist at standstill '
-                               'before the motor is stuck [s]',
+                               'before the motor is stuck [s]; at least feedback_period',
     'stall_velocity': '|measured velocity| below which the motor counts as standing still '
                       '[rad/s]',
     'stall_effort': '|effort| at or above which the torque counts as saturated [N m] (the '
                     'simulated drives saturate at 2000 per mille x 2 N m = 4 N m)',
     'torque_timeout': 'How long saturated torque must persist at standstill before the '
-                      'motor is stuck [s]',
+                      'motor is stuck [s]; at least feedback_period',
     'following_error_min_effort': 'Following-error evidence counts only while |effort| is '
                                   'at least this [N m] (a halted drive pushes no torque); '
                                   '0 disables the rule; below stall_effort',

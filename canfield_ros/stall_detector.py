@@ -136,13 +136,15 @@ class StallThresholds:
     following_error_window : float
         |setpoint - measured| beyond which the following error counts, rad, (0, 10].
     following_error_timeout : float
-        How long the following error must persist at standstill, s, [0, 10].
+        How long the following error must persist at standstill, s, [0, 10]; at least
+        ``feedback_period`` (two samples).
     stall_velocity : float
         |measured velocity| below which the motor counts as standing still, rad/s, (0, 100].
     stall_effort : float
         |effort| at or above which the torque counts as saturated, N·m, (0, 1000].
     torque_timeout : float
-        How long saturated torque must persist at standstill, s, [0, 10].
+        How long saturated torque must persist at standstill, s, [0, 10]; at least
+        ``feedback_period`` (two samples).
     following_error_min_effort : float
         Following-error evidence counts only while |effort| is at least this (or effort
         is unknown), N·m, [0, 1000]; 0 disables the rule.
@@ -197,6 +199,12 @@ class StallThresholds:
                 f"heartbeat_timeout = {self.heartbeat_timeout!r} s must be at least twice the "
                 f"drives' heartbeat period drive_heartbeat_period = "
                 f"{self.drive_heartbeat_period!r} s (a heartbeat may come a period late)")
+        for name in ("following_error_timeout", "torque_timeout"):
+            if getattr(self, name) < self.feedback_period - _TIME_EPSILON:
+                raise ValueError(
+                    f"{name} = {getattr(self, name)!r} s must be at least the bridge's "
+                    f"feedback_period = {self.feedback_period!r} s (evidence from a single "
+                    "sample is no evidence)")
         if self.max_sample_gap < 2.0 * self.feedback_period:
             raise ValueError(
                 f"max_sample_gap = {self.max_sample_gap!r} s must be at least twice the "

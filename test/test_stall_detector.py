@@ -151,6 +151,10 @@ def test_thresholds_validate_and_name_the_bad_value():
         StallThresholds().updated(drive_heartbeat_period=0.2)
     with pytest.raises(ValueError, match=r'max_sample_gap = 0.015 s must be at least twice'):
         StallThresholds(max_sample_gap=0.015)
+    for name in ('torque_timeout', 'following_error_timeout'):
+        with pytest.raises(ValueError, match=f'{name} = 0.0 s must be at least the bridge'):
+            StallThresholds(**{name: 0.0})
+    assert StallThresholds(torque_timeout=0.01, feedback_period=0.01).torque_timeout == 0.01
     assert StallThresholds().updated(stall_velocity=0.1).stall_velocity == 0.1
 
 
