@@ -1562,13 +1562,19 @@ class BridgeMaster:
                     stream.reset_motor(d.motor, float(measured[d.motor]))
             if self._resume_after_gap:
                 # The SYNC thread was stopped (the process late): the drives held their
-                # last targets and stand still. Restart each setpoint there at rest, so
-                # the stream accelerates under the limits instead of going on at the
-                # speed it had and leaving the drives a following error behind.
+                # last targets and slowed down, or stopped, there. Restart each setpoint
+                # at that target with the velocity the drive has now, so the stream
+                # accelerates under the limits instead of going on at the speed it had
+                # and leaving the drives a following error behind (and, after a short
+                # gap, does not brake a drive that is still moving).
                 self._resume_after_gap = False
                 for d in self._drives:
                     if d.running and math.isfinite(d.previous_setpoint):
-                        stream.reset_motor(d.motor, d.previous_setpoint)
+                        velocity = (d.velocity_counts / d.units.counts_per_radian
+                                    if d.velocity_counts is not None
+                                    and now - d.pdo_time <= _STALE_PERIODS * self.sync_period
+                                    else 0.0)
+                        stream.reset_motor(d.motor, d.previous_setpoint, velocity)
             if stream.initialized:
                 # The RPDO sent now takes effect at the next SYNC.
                 setpoint, setpoint_velocity = stream.step(deadline + self.sync_period)

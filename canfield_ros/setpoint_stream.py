@@ -522,7 +522,7 @@ class SetpointStream:
         self._halted = False
         self._last_goal = None
 
-    def reset_motor(self, motor: int, measured: float) -> None:
+    def reset_motor(self, motor: int, measured: float, velocity: float = 0.0) -> None:
         """Slave one motor's setpoint to its measured position (the drive is not enabled).
 
         The goal stays; when the motor is enabled again the stream takes it from here to
@@ -534,14 +534,20 @@ class SetpointStream:
             0, 1 or 2.
         measured : float
             Measured θ of that motor, radians.
+        velocity : float
+            Setpoint velocity to go on from, rad/s (e.g. the drive's measured velocity),
+            clipped to ``max_velocity``; 0 (at rest) by default.
         """
         if motor not in range(NUM_MOTORS):
             raise ValueError(f'motor index {motor!r} is not 0, 1 or 2')
         if not math.isfinite(measured):
             raise ValueError(f'measured position {measured!r} of {JOINT_NAMES[motor]} '
                              'is not finite')
+        if not math.isfinite(velocity):
+            raise ValueError(f'velocity {velocity!r} of {JOINT_NAMES[motor]} is not finite')
+        limit = float(self._limits.max_velocity[motor])
         self._position[motor] = measured
-        self._velocity[motor] = 0.0
+        self._velocity[motor] = min(max(float(velocity), -limit), limit)
         if not self._initialized:
             self._initialized = all(math.isfinite(x) for x in self._position)
         if self._hold is not None and not math.isfinite(self._hold[motor]):
