@@ -99,8 +99,9 @@ _TPDO_FIELDS = {ObjectAddress(0x6041): 'statusword', ObjectAddress(0x6064): 'pos
                 ObjectAddress(0x606C): 'velocity_counts',
                 ObjectAddress(0x6077): 'torque_per_mille'}
 _STATUSWORD = ObjectAddress(0x6041)
-# Feedback older than this many SYNC periods is stale in a cycle sample.
-_STALE_PERIODS = 1.5
+# Feedback older than this many SYNC periods is stale in a cycle sample (a TPDO answers
+# each SYNC within a fraction of a period; this is two SYNCs gone unanswered).
+_STALE_PERIODS = 2.5
 # CiA 402 homing mode: controlword bit 4 starts; statusword bits 10, 12, 13.
 _CW_HOMING_START = 1 << 4
 _SW_HOMING_ATTAINED = 1 << 12
@@ -206,6 +207,9 @@ class DriveSnapshot:
         SDO transfers of the last boot.
     boot_duration : float
         Seconds the last boot took (NaN before the first).
+    homed : bool
+        False for a drive with an incremental encoder from its boot until
+        :meth:`BridgeMaster.home_drives` homed it: commands are refused meanwhile.
     """
 
     motor: int
@@ -236,6 +240,7 @@ class DriveSnapshot:
     boot_message: str = ''
     boot_transfers: int = 0
     boot_duration: float = math.nan
+    homed: bool = True
 
     @property
     def configured(self) -> bool:
@@ -440,6 +445,7 @@ class _Drive:
     previous_pdo_counts: int | None = None
     previous_pdo_time: float = -math.inf
     od: Any = None
+    homed: bool = True      # False for an incremental encoder from its boot to its homing
     wanted_since: float = math.inf
     homing_writes: tuple[ddesc.SdoWrite, ...] = ()
     # '' (not homing), 'configuring' (SDO), 'start' (controlword bit 4), 'finishing'.
@@ -777,6 +783,22 @@ class BridgeMaster:
             position_limits_counts=(ends[0], ends[1]), identity=identity,
             extra_writes=tuple(d.config.extra_writes))
 
+    def _plan_for(self, d: _Drive, od: Any) -> tuple[BootPlan, tuple[ddesc.SdoWrite, ...]]:
+        """The boot plan and homing writes of ``d`` from its dictionary ``od`` and the
+        settings in force (DeviceFileError/ValueError when they do not fit)."""
+        node = d.config.node_id
+        identity = ddesc.Identity.from_dictionary(od).overridden(*d.config.expected_identity)
+        settings = self._boot_settings(d, identity)
+        if d.config.homing.needed:
+            # An incremental encoder counts from where it was powered up: limits in
+            # counts mean nothing (and move the motor at enable) until it is homed,
+            # when home_drives writes them.
+            settings = dataclasses.replace(
+                settings, position_limits_counts=(cp.INT32_MIN, cp.INT32_MAX))
+        plan = ddesc.boot_plan(od, node, settings, self.pdo_layout)
+        homing = ddesc.homing_plan(od, d.config.homing) if d.config.homing.needed else ()
+        return plan, homing
+
     def _prepare_boot(self, d: _Drive) -> None:
         """Read the drive's description and make its boot plan; a problem makes the drive
         ERROR (reported, never started), not the master."""
@@ -784,17 +806,7 @@ class BridgeMaster:
         source = d.config.device_file or 'the built-in simulated drive'
         try:
             od = ddesc.load_object_dictionary(d.config.device_file, node)
-            identity = ddesc.Identity.from_dictionary(od).overridden(*d.config.expected_identity)
-            settings = self._boot_settings(d, identity)
-            if d.config.homing.needed:
-                # An incremental encoder counts from where it was powered up: limits in
-                # counts mean nothing (and move the motor at enable) until it is homed,
-                # when home_drives writes them.
-                settings = dataclasses.replace(
-                    settings, position_limits_counts=(cp.INT32_MIN, cp.INT32_MAX))
-            plan = ddesc.boot_plan(od, node, settings, self.pdo_layout)
-            homing = (ddesc.homing_plan(od, d.config.homing) if d.config.homing.needed
-                      else ())
+            plan, homing = self._plan_for(d, od)
         except (DeviceFileError, ValueError) as error:
             d.plan = None
             d.plan_error = f'node {node} ({source}): {error}'
@@ -825,6 +837,8 @@ class BridgeMaster:
         with self._lock:
             d.boot_generation += 1
             generation = d.boot_generation
+            # A boot (power loss, reset) loses an incremental encoder's reference.
+            d.homed = not d.config.homing.needed
             d.position_counts = d.previous_pdo_counts = None
             d.statusword = d.cia402_state = None
             d.velocity_counts = d.torque_per_mille = None
@@ -1042,22 +1056,31 @@ class BridgeMaster:
         """
         with self._lock:
             self._stream.limits = limits
+            writes = []
             for d in self._drives:
-                self._prepare_boot(d)
-            configured = [d for d in self._drives
-                          if d.boot_state == 'configured' and d.plan is not None]
-        if configured and self._running:
-            threading.Thread(target=self._write_position_limits, args=(configured,),
+                if d.od is None or d.plan is None:
+                    continue  # its file is unusable: the next boot reads it again
+                try:
+                    d.plan, d.homing_writes = self._plan_for(d, d.od)
+                    if d.boot_state == 'configured' and d.homed:
+                        # Homed or absolute: the new limits in counts mean something.
+                        counts = self._boot_settings(d, ddesc.Identity()).position_limits_counts
+                        writes.append((d, ddesc.position_limit_writes(d.od, *counts)))
+                except (DeviceFileError, ValueError) as error:
+                    self._logger.error(f'{JOINT_NAMES[d.motor]} (node {d.config.node_id}): '
+                                       f'the new motor limits do not fit the drive: {error}; '
+                                       'its boot plan keeps the old ones')
+        if writes and self._running:
+            threading.Thread(target=self._write_position_limits, args=(writes,),
                              name='canfield-limits', daemon=True).start()
 
-    def _write_position_limits(self, drives: list[_Drive]) -> None:
-        for d in drives:
-            plan, sdo = d.plan, d.sdo
-            if plan is None or sdo is None:
+    def _write_position_limits(self, writes: list[tuple[_Drive, tuple]]) -> None:
+        for d, limit_writes in writes:
+            sdo = d.sdo
+            if sdo is None:
                 continue
-            writes = [w for w in plan.writes if w.address.index == 0x607D]
             try:
-                for write in writes:
+                for write in limit_writes:
                     sdo.download(write)
             except BootError as error:
                 self._logger.error(f'{JOINT_NAMES[d.motor]} (node {d.config.node_id}): new '
@@ -1073,6 +1096,11 @@ class BridgeMaster:
             raise ValueError('drives are not enabled: call the enable service first')
         if self._halt:
             raise ValueError('halted: call the enable service to resume')
+        unhomed = [f'{JOINT_NAMES[d.motor]} (node {d.config.node_id})' for d in self._drives
+                   if not d.homed]
+        if unhomed:
+            raise ValueError(f'{", ".join(unhomed)} not homed (incremental encoder: its '
+                             'counts mean nothing yet): call home_drives first')
 
     def submit_target(self, positions: Sequence[float], received_at: float | None = None
                       ) -> np.ndarray:
@@ -1322,6 +1350,7 @@ class BridgeMaster:
                     error = f'software position limits after homing: {failure}'
             with self._lock:
                 d.homing = ''
+                d.homed = d.homed or not error
                 d.reached = False  # re-enters from the measured (homed) position
                 if math.isfinite(d.measured) and self._stream.initialized:
                     self._stream.reset_motor(d.motor, d.measured)
@@ -1356,7 +1385,8 @@ class BridgeMaster:
                     following_error=float(following) if math.isfinite(following) else 0.0,
                     controlword=d.controlword, dropped_out=d.dropped_out,
                     boot_state=d.boot_state, boot_message=d.boot_message,
-                    boot_transfers=d.boot_transfers, boot_duration=d.boot_duration))
+                    boot_transfers=d.boot_transfers, boot_duration=d.boot_duration,
+                    homed=d.homed))
             return snapshots
 
     def bus_snapshot(self) -> BusSnapshot:
@@ -1609,9 +1639,9 @@ class BridgeMaster:
             streamed = np.array([
                 _angle_from_counts(d.units, d.target_counts) if d.target_counts is not None
                 else math.nan for d in self._drives])
-            # A drive whose last TPDO is older than 1.5 periods has not answered this SYNC:
-            # its velocity and torque are unknown now (NaN), not "at rest" (stale values
-            # are no evidence of a stall).
+            # A drive whose last TPDO is older than 2.5 periods has not answered the last
+            # two SYNCs: its velocity and torque are unknown now (NaN), not "at rest"
+            # (stale values are no evidence of a stall).
             fresh = [now - d.pdo_time <= _STALE_PERIODS * self.sync_period
                      for d in self._drives]
             sample = CycleSample(

@@ -814,6 +814,7 @@ class CanBridgeNode(Node):
              else 'never'),
             ('boot-ups seen', str(drive.boot_count)),
             ('boot', drive.boot_state),
+            ('homed', str(drive.homed).lower()),
             ('boot message', drive.boot_message or '-'),
             ('boot SDO transfers', str(drive.boot_transfers)),
             ('boot time (s)', f'{drive.boot_duration:.3f}' if math.isfinite(drive.boot_duration)

@@ -529,9 +529,9 @@ def test_a_default_qos_subscriber_receives_joint_states(harness):
     received = []
     h.probe.create_subscription(JointState, 'joint_states', received.append,
                                 QoSProfile(depth=10))
-    h.wait_for(lambda: len(received) >= 5, 5.0, 'joint_states on a default-QoS subscriber')
-    assert list(received[-1].name) == JOINTS
-    assert np.all(np.isfinite(received[-1].position))
+    h.wait_for(lambda: any(np.all(np.isfinite(m.position)) for m in received), 5.0,
+               'measured joint_states on a default-QoS subscriber')
+    assert all(list(m.name) == JOINTS for m in received)
 
 
 def test_enable_stream_trajectory_and_follow(harness):
@@ -846,7 +846,11 @@ def test_halt_sets_bit_8_on_all_drives_in_one_sync_cycle(harness):
     held = h.setpoint()
     time.sleep(0.2)
     np.testing.assert_allclose(h.setpoint(), held, atol=1e-12)
-    assert np.all(np.abs(np.array(h.latest('states').velocity)) < 1e-3)
+    # Velocities of a cycle whose TPDOs came late are NaN (unknown); the known ones are 0.
+    with h.lock:
+        known = [np.array(m.velocity) for m in h.joint_states[-20:]
+                 if np.all(np.isfinite(m.velocity))]
+    assert known and all(np.all(np.abs(v) < 1e-3) for v in known)
     h.command([2.0, 2.0, 2.0])
     time.sleep(0.2)
     np.testing.assert_allclose(h.setpoint(), held, atol=1e-12)

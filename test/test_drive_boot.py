@@ -730,7 +730,6 @@ def test_remapped_layout_streams_velocity_in_tpdo2(make_rig):
     wait_until(sample, 10.0, 'the drives at the target')
     rig.wait_cycles(3)
     frames = rig.frames(mark)
-    sync_times = [f.timestamp for f in frames if f.arbitration_id == cp.SYNC_COB_ID]
     for node in NODES:
         # The k-th TPDO2 answers the k-th SYNC (a loaded simulator may answer two SYNCs
         # in one interval; at rest before the move, one off is harmless).
@@ -740,9 +739,10 @@ def test_remapped_layout_streams_velocity_in_tpdo2(make_rig):
         samples = {v for v in reported[node] if v != 0.0}
         assert samples and samples <= set(values), node
         assert 1.0 < max(values) < 2.1, (node, max(values))   # moving, never above 2 rad/s
-        travelled = sum(v * (b - a) for v, a, b in zip(values, sync_times, sync_times[1:]))
-        distance = rig.sim.drive(node).true_angle - start_angles[node]
-        assert abs(travelled - distance) < 0.1 * distance, (node, travelled, distance)
+        # (Integrating these values over the SYNC intervals is no check: on a loaded
+        # machine a SYNC gap weights one sample by several periods while the drive slows
+        # down; the units are checked against the true velocity below.)
+        assert rig.sim.drive(node).true_angle - start_angles[node] > 0.5, node
     assert len(pairs) >= 5
     assert abs(statistics.median(v - truth for v, truth in pairs)) < 0.15, pairs
     sample = rig.master.wait_for_cycle(rig.master.bus_snapshot().sync_cycles, 1.0)
@@ -808,14 +808,19 @@ def test_homing_incremental_drives(make_rig):
     assert rig.snap(1).position_counts == 0 == rig.snap(2).position_counts  # not homed yet
     outcome = rig.master.home_drives(5.0)
     assert not outcome.success and 'not all enabled' in outcome.message, outcome.message
-    # Enabling an unhomed drive must not move it (its counts mean nothing yet).
+    # Enabling an unhomed drive must not move it (its counts mean nothing yet), and no
+    # command is taken until it is homed.
     rig.enable()
     rig.wait_cycles(20)
     for node in NODES:
         assert abs(rig.sim.drive(node).true_angle - 2.0) < 1e-4, node
         assert rig.sim.drive(node).state is cp.Cia402State.OPERATION_ENABLED
+    assert [s.homed for s in rig.master.drive_snapshots()] == [False, False, True]
+    with pytest.raises(ValueError, match=r'theta1 \(node 1\), theta2 \(node 2\) not homed'):
+        rig.master.submit_target([2.1, 2.1, 2.1])
     outcome = rig.master.home_drives(10.0)
     assert outcome.success, outcome.message
+    assert all(s.homed for s in rig.master.drive_snapshots())
     assert 'homed nodes [1, 2]' in outcome.message
     for node in (1, 2):
         drive = rig.sim.drive(node)
