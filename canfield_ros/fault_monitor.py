@@ -358,7 +358,7 @@ class FaultMonitorNode(Node):
         self._lateness_expected = now + LATENESS_CHECK_PERIOD
         if lateness > self.detector.thresholds.max_sample_gap:
             self.own_stalls += 1
-            self.detector.restart_evidence()
+            self.detector.restart_evidence(lateness)
             self.get_logger().warning(
                 f'fault monitor was stalled for {lateness:.3f} s (timer late): stall evidence '
                 'restarted, nothing measured across the stall counts against a drive',

@@ -216,11 +216,12 @@ class StallThresholds:
         """Longest gap in the bridge's feedback that keeps its heartbeat ages trusted, s.
 
         A stall of the bridge (or of this process) of ``g`` inflates the heartbeat ages it
-        reports by up to ``g``; the normal age reaches ``drive_heartbeat_period``, so half
-        the remaining margin to ``heartbeat_timeout`` (at least ``max_sample_gap``).
+        reports by up to ``g``; the normal age reaches ``drive_heartbeat_period`` (plus the
+        drive's own jitter, up to half a period allowed), so the margin that leaves to
+        ``heartbeat_timeout`` (at least ``max_sample_gap``).
         """
         return max(self.max_sample_gap,
-                   0.5 * (self.heartbeat_timeout - self.drive_heartbeat_period))
+                   self.heartbeat_timeout - 1.5 * self.drive_heartbeat_period)
 
     @classmethod
     def ranges(cls) -> dict[str, tuple[float, float]]:
@@ -598,16 +599,23 @@ class StallDetector:
         return (self._live_since <= time - limits.heartbeat_timeout
                 and time - self._feedback_time <= limits.observer_gap)
 
-    def restart_evidence(self) -> None:
-        """Restart every run of mechanical evidence and of the bridge's liveness.
+    def restart_evidence(self, stall: float = math.inf) -> None:
+        """Restart the runs of mechanical evidence, and of the bridge's liveness when the
+        stall is long enough to inflate heartbeat ages.
 
         For an observer that noticed its own lateness: what it measured across its stall
         is no evidence against a drive.
+
+        Parameters
+        ----------
+        stall : float
+            How long the observer was stalled, s (default: long).
         """
         for track in self._tracks:
             track.restart()
             track.last_time = math.nan
-        self._live_since = math.nan
+        if stall > self.thresholds.observer_gap:
+            self._live_since = math.nan
 
     def stall(self, motor: int) -> Stall | None:
         """The latched stall of ``motor`` (1..3), or None."""
