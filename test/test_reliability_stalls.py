@@ -46,6 +46,13 @@ def call_retrying(client, service: str, attempts: int = 3, timeout: float = 4.0)
                 raise
 
 
+def controller_mode(client) -> str:
+    """The mode in the controller's latest status ('' before any)."""
+    with client._lock:
+        latest = client.statuses[-1][1] if client.statuses else None
+    return '' if latest is None else fault_values(latest).get('mode', '')
+
+
 def slew_with_a_stall(client, probe, nodes, process: str, target, stall: float) -> bool:
     """Command ``target``; SIGSTOP ``process`` for ``stall`` s once the joint moves; wait
     until the joint is at the target, or until the drives fault (see below) and the
@@ -159,6 +166,7 @@ def test_drives_faulted_by_a_killed_bridge_are_drive_faults_not_stuck_motors(
     # The controller holds: a command is refused with the reason.
     wait_for(lambda: client.pointing_log and client.pointing_log[-1][0] > restarted_at,
              10.0, 'the controller to hear the new bridge', nodes)
+    wait_for(lambda: controller_mode(client) == 'fault', 5.0, 'the controller to hold', nodes)
     client.command('base_angles', [2.0, 2.0, 2.0])
     status = client.wait_status()
     assert status['result'] == 'rejected' and 'drive fault' in status['reason'], status
@@ -205,6 +213,9 @@ def test_a_quick_drive_reboot_reaches_fault_and_the_controller(nodes, spinner, r
     wait_for(rebooted, 5.0, 'the reboot reported', nodes)
     values = fault_values(probe.latest('fault'))
     assert values['fault_class'] == 'reboot' and values['stuck_motors'] == '', values
+    # The controller got it too (its own subscription; delivery order across subscribers
+    # is not guaranteed): it holds.
+    wait_for(lambda: controller_mode(client) == 'fault', 5.0, 'the controller to hold', nodes)
     client.command('base_angles', [2.0, 2.0, 2.0])
     status = client.wait_status()
     assert status['result'] == 'rejected' and 'reboot' in status['reason'], status
