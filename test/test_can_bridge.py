@@ -14,6 +14,7 @@ Run inside the private network namespace (see conftest.py)::
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 import uuid
@@ -142,7 +143,6 @@ def test_sync_schedule_keeps_its_rate_and_counts_missed_cycles():
 
 
 def test_refused_realtime_priority_falls_back_to_normal_scheduling(monkeypatch):
-    from canfield_ros import bridge_master
     from canfield_ros.bridge_master import BridgeMaster, DriveConfig
     from canfield_ros.setpoint_stream import MotionLimits
 
@@ -152,7 +152,7 @@ def test_refused_realtime_priority_falls_back_to_normal_scheduling(monkeypatch):
         asked.append((pid, policy, param.sched_priority))
         raise PermissionError(1, 'Operation not permitted')
 
-    monkeypatch.setattr(bridge_master.os, 'sched_setscheduler', refuse)
+    monkeypatch.setattr(os, 'sched_setscheduler', refuse)
     warnings = []
 
     class Logger:
@@ -174,7 +174,7 @@ def test_refused_realtime_priority_falls_back_to_normal_scheduling(monkeypatch):
         while (msg := recorder.recv(timeout=0.0)) is not None:
             syncs += [msg] if msg.arbitration_id == cp.SYNC_COB_ID else []
         recorder.shutdown()
-    assert asked == [(0, bridge_master.os.SCHED_FIFO, 42)]   # the SYNC thread itself
+    assert asked == [(0, os.SCHED_FIFO, 42)]   # the SYNC thread itself
     assert master.sync_scheduling.startswith('normal (SCHED_FIFO 42 refused')
     assert any('SCHED_FIFO priority 42 refused' in text for text in warnings)
     assert len(syncs) >= 10, 'the SYNC thread must go on with normal scheduling'
