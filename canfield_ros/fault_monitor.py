@@ -13,7 +13,9 @@ Subscriptions:
   cycle carry the same ``header.stamp`` and are paired on it.
 - ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, best effort): the drive statuses
   ``<bridge>: motor<i>`` of the bridge (CiA 402 state, statusword, controlword, last
-  EMCY, heartbeat age); other statuses are ignored.
+  EMCY, heartbeat age, enable requested, dropped out) and its bus status
+  ``<bridge>: can bus`` (``SYNC lateness (s)``: the bridge's own lateness, which discounts
+  its heartbeat ages); other statuses are ignored.
 
 Publications (reliable, transient local, depth 1: late joiners get the current state):
 
@@ -185,6 +187,14 @@ def _descriptors() -> dict[str, ParameterDescriptor]:
                                            read_only=True, float_range=(0.0, 100.0)),
     })
     return descriptors
+
+
+def _float_or_nan(text: str | None) -> float:
+    """A diagnostic value as a float; NaN when missing or not a number ("never")."""
+    try:
+        return float(text) if text is not None else math.nan
+    except ValueError:
+        return math.nan
 
 
 def _seconds(stamp: Time) -> float:
@@ -367,6 +377,15 @@ class FaultMonitorNode(Node):
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         stamp = _seconds(msg.header.stamp) or self.get_clock().now().nanoseconds * 1e-9
         stalls: list[Stall] = []
+        for status in msg.status:
+            if status.name.endswith(': can bus'):
+                # The bridge's own lateness first: it discounts the heartbeat ages of the
+                # drive statuses in the same array.
+                # (Not its receive thread's age: with every drive dead the bus is silent
+                # and that age grows too, which must not hide the dead drives.)
+                values = {kv.key: kv.value for kv in status.values}
+                self.detector.note_bridge_lateness(
+                    _float_or_nan(values.get('SYNC lateness (s)')), stamp)
         for status in msg.status:
             match = _STATUS_NAME.search(status.name)
             if match is None or status.name == self._status_name:

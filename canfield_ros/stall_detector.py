@@ -32,7 +32,8 @@ without a gap longer than :attr:`StallThresholds.observer_gap` over the whole
 ``heartbeat_timeout`` before the report, and up to the report. A gap in the feedback --
 the bridge stalled, or this process stalled and lost samples -- restarts every run of
 mechanical evidence (``max_sample_gap``), and :meth:`StallDetector.restart_evidence`
-lets the node do the same when it notices its own lateness.
+lets the node do the same when it notices its own lateness; the bridge's own report of its
+lateness (:meth:`StallDetector.note_bridge_lateness`) counts like a gap.
 
 Debouncing comes from the conditions themselves: a slew lags its setpoint but moves
 (velocity far above ``stall_velocity``); start-up samples carry NaN and restart every
@@ -598,6 +599,24 @@ class StallDetector:
             return False
         return (self._live_since <= time - limits.heartbeat_timeout
                 and time - self._feedback_time <= limits.observer_gap)
+
+    def note_bridge_lateness(self, lateness: float, time: float) -> None:
+        """The bridge's own report that it was late (its SYNC thread's worst wake-up
+        lateness since its previous report), at ``time``.
+
+        Beyond :attr:`StallThresholds.observer_gap` its heartbeat ages are inflated: they
+        count again only after ``heartbeat_timeout`` of undisturbed feedback from ``time``.
+
+        Parameters
+        ----------
+        lateness : float
+            s; NaN or negative is ignored.
+        time : float
+            When the bridge made the report, s (the samples' clock).
+        """
+        if lateness > self.thresholds.observer_gap and math.isfinite(time):
+            self._live_since = max(time, self._live_since) \
+                if math.isfinite(self._live_since) else time
 
     def restart_evidence(self, stall: float = math.inf) -> None:
         """Restart the runs of mechanical evidence, and of the bridge's liveness when the

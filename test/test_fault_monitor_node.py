@@ -363,6 +363,28 @@ def test_a_heartbeat_age_from_a_stalled_bridge_is_no_fault(probe):
     assert probe.fault_values()['faulted_motors'] == ''
 
 
+def test_the_bridges_own_lateness_is_no_fault(probe):
+    """The bridge reports its SYNC thread 0.5 s late in the same array as inflated
+    heartbeat ages: no drive fault (its feedback looked continuous to the monitor)."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    probe.wait_for(lambda: probe.clouds, what='nominal cloud')
+    at_rest = [2.1, 1.6, 1.9]
+    probe.cycles(0.5, at_rest, [0, 0, 0], at_rest)
+    drives = [DiagnosticStatus(name=f'canfield/can_bridge: motor{m}', values=[
+        KeyValue(key='CiA 402 state', value='OPERATION_ENABLED'),
+        KeyValue(key='heartbeat age (s)', value='0.550')]) for m in (1, 2, 3)]
+    bus = DiagnosticStatus(name='canfield/can_bridge: can bus', values=[
+        KeyValue(key='SYNC lateness (s)', value='0.500'),
+        KeyValue(key='receive thread age (s)', value='0.001')])
+    array = DiagnosticArray(status=[*drives, bus])
+    now = time.time()
+    array.header.stamp.sec, array.header.stamp.nanosec = int(now), int(now % 1 * 1e9)
+    probe.diagnostics_pub.publish(array)
+    probe.cycles(0.1, at_rest, [0, 0, 0], at_rest)
+    assert len(probe.faults) == 1 and probe.fault_values()['faulted_motors'] == ''
+
+
 def test_two_stuck_motors_fix_the_joint(probe):
     probe.wait_for(lambda: probe.clouds, what='nominal cloud')
     at_rest = [2.0, 1.7, 2.2]

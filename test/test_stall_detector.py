@@ -323,6 +323,22 @@ def test_a_stalled_bridge_is_no_evidence_against_its_drives(stall):
     assert detector.stalls == ()
 
 
+def test_the_bridges_own_lateness_discounts_its_heartbeat_ages():
+    detector = StallDetector()
+    feed(detector, 0.0, 2.0)
+    assert detector.heartbeat_trusted(2.0)
+    detector.note_bridge_lateness(0.1, 2.0)  # within observer_gap: nothing to discount
+    assert detector.heartbeat_trusted(2.0)
+    detector.note_bridge_lateness(0.45, 2.0)  # its SYNC thread woke 0.45 s late
+    detector.update_drive_report(1, DriveReport('OPERATION_ENABLED', heartbeat_age=0.5), 2.0)
+    assert detector.drive_faults == ()
+    feed(detector, 2.0, 2.4)
+    detector.update_drive_report(1, DriveReport('OPERATION_ENABLED', heartbeat_age=0.9), 2.4)
+    assert [f.motor for f in detector.drive_faults] == [1]
+    detector.note_bridge_lateness(math.nan, 2.4)  # 'never' or unreadable: ignored
+    assert detector.heartbeat_trusted(2.4)
+
+
 def test_a_report_without_current_feedback_does_not_count_its_heartbeat():
     detector = StallDetector()
     detector.update_drive_report(1, DriveReport('OPERATION_ENABLED', heartbeat_age=5.0), 1.0)
