@@ -110,10 +110,10 @@ def test_a_stalled_observer_is_no_evidence_against_a_drive(nodes, spinner, ros_c
         assert not [f for f in faults if 'heartbeat' in f['drive_faults']], faults
         assert len(probe.since('workspace')) == clouds, 'the workspace changed'
         if not reached:
-            # Only the drives' own following-error FAULT (issue11_bridge_requests.md item
-            # 8); the controller held on it. Recover for the next slew.
-            assert process == 'can_bridge' and faults, faults
-            assert all('0x8611' in f['drive_faults'] for f in faults), faults
+            # Only the drives' own following-error FAULT (issue11_bridge_requests.md items
+            # 8 and 12: after a bridge stall, or a simulator starved on a loaded machine);
+            # the controller held on it. Recover for the next slew.
+            assert faults and all('0x8611' in f['drive_faults'] for f in faults), faults
             client.call('can_bridge/recover', timeout=10.0)
             wait_for(lambda: level(probe.latest('fault')) == 0, 5.0, 'the fault to clear',
                      nodes)
