@@ -424,7 +424,8 @@ def oracle_knee_out_angles(geometry: kin.Geometry, tilt: float, azimuth: float,
     Arm i closes when the link from its midpoint reaches the mirror image of its base
     hinge: ``|M_i(theta) - D_i| = l`` with ``D_i = B_i - 2 (n.B_i - c) n``. Its roots in
     [0, 2 pi) are bracketed on a fine grid and refined with Brent's method; knee-out is
-    the root whose midpoint is farther from the z axis. None when an arm cannot close.
+    the root with the larger -cos theta_i (the conventions' definition). None when an arm
+    cannot close.
     """
     n, c = oracle_mirror_plane(tilt, azimuth, plunge)
     _, hinges, _ = oracle_hinges(geometry)
@@ -446,8 +447,10 @@ def oracle_knee_out_angles(geometry: kin.Geometry, tilt: float, azimuth: float,
                  for k in np.flatnonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0)]
         if not roots:
             return None
-        radial = [math.hypot(*oracle_midpoint(geometry, arm, x)[:2]) for x in roots]
-        result.append(roots[int(np.argmax(radial))])
+        # "Farther from the z axis (larger -cos theta_i)": the signed radial coordinate
+        # r - l cos theta of the midpoint along u_i (a midpoint past the axis is not
+        # farther out).
+        result.append(max(roots, key=lambda x: -math.cos(x)))
     return np.array(result)
 
 
