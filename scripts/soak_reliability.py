@@ -1272,6 +1272,8 @@ def print_report(args, figures: dict[str, Any], out: Path) -> None:
     print(f'canfield_ros reliability soak (issue 11) -- {figures["started"]}, git '
           f'{figures["git"]}, seed {args.seed}')
     print(f'each node its own process on udp_multicast; 2-core machine shared; out: {out}')
+    if figures.get('modified'):
+        print(f'uncommitted changes in the tree the nodes ran from: {figures["modified"]}')
     loads = {k: v for k, v in figures.items() if k.startswith('load')}
     if loads:
         print('machine load average (1 min) at the start / end of each phase: ' + ', '.join(
@@ -1377,7 +1379,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         help='keep the CPU-bound processes running in phases 2 and 3 too')
     parser.add_argument('--bench-args', default='',
                         help='arguments of scripts/bench_fault_monitor.py (default none)')
-    parser.add_argument('--bench-timeout', type=float, default=1200.0)
+    parser.add_argument('--bench-timeout', type=float, default=1800.0,
+                        help='longest run of the benchmark [s] (it prints only at its end)')
     parser.add_argument('--phases', default='1234', help='which phases to run (1234)')
     parser.add_argument('--seed', type=int, default=11)
     parser.add_argument('--max-minutes', type=float, default=45.0,
@@ -1415,7 +1418,10 @@ def main(argv: list[str] | None = None) -> int:
     os.environ['ROS_LOG_DIR'] = str(out / 'ros_log')
     git = subprocess.run(['git', 'describe', '--always', '--dirty'], cwd=REPO,
                          capture_output=True, text=True).stdout.strip()
+    dirty = subprocess.run(['git', 'status', '--short', '--untracked-files=no'], cwd=REPO,
+                           capture_output=True, text=True).stdout.split('\n')
     figures: dict[str, Any] = {'started': time.strftime('%Y-%m-%d %H:%M:%S %Z'), 'git': git,
+                               'modified': [line.strip() for line in dirty if line.strip()],
                                'args': vars(args) | {'out': str(out)}}
     log(f'soak: out {out}, ROS_DOMAIN_ID {os.environ["ROS_DOMAIN_ID"]}, git {git}, '
         f'load average {os.getloadavg()}')
