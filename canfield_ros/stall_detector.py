@@ -14,7 +14,10 @@ A motor counts as **stuck** (stalled) on any of these kinds of evidence:
   pushing against an obstacle saturates its torque even when the setpoint stands still,
   so this also catches a blockage at rest.
 - **The drive's own blockage report** (:class:`DriveReport`, from the bridge's
-  diagnostics): an active EMCY 0x7121 (motor blocked).
+  diagnostics): an active EMCY 0x7121 (motor blocked); or its following-error report
+  (EMCY 0x8611) within ``REPORT_ONSET_LOOKBACK`` of a feedback sample that showed the
+  motor standing off its setpoint and pushing (mechanical evidence, however short its
+  run: the drive's fault cut it, or an observer's stall did).
 
 Everything else a drive or the bus says is **not** evidence of a stuck motor, but a
 :class:`DriveFault` of its own kind (:class:`DriveFaultKind`), held while the latest
@@ -541,6 +544,10 @@ class _MotorTrack:
     report_time: float = math.nan
     # A reported fault waiting for the motor to stand still: (cause, description, time).
     pending: tuple[StallCause, str, float] | None = None
+    # The last sample with mechanical evidence (standstill with following error and torque,
+    # or saturated torque), however short its run: (time, |error| rad). Kept across
+    # restarts: it corroborates a following-error report of the drive itself.
+    evidence: tuple[float, float] | None = None
 
     def restart(self) -> None:
         self.standstill_since = self.error_since = self.torque_since = None
@@ -678,7 +685,7 @@ class StallDetector:
             motor = _check_motor(motor)
             self._stalls.pop(motor, None)
             track = self._tracks[motor - 1]
-            track.error_since = track.torque_since = track.pending = None
+            track.error_since = track.torque_since = track.pending = track.evidence = None
 
     # ------------------------------------------------------------------ inputs
     def update_feedback(self, sample: FeedbackSample) -> list[Stall]:
@@ -741,6 +748,8 @@ class StallDetector:
                     track.torque_since = t
             else:
                 track.torque_since = None
+            if track.error_since is not None or track.torque_since is not None:
+                track.evidence = (t, track.error)
             motor = index + 1
             if motor in self._stalls:
                 continue
@@ -808,6 +817,16 @@ class StallDetector:
         if motor in self._stalls:
             return []
         fault = report.fault()
+        if fault is None and report.emcy_active and \
+                report.emcy_code == cp.EMCY_FOLLOWING_ERROR and track.evidence is not None \
+                and 0.0 <= time - track.evidence[0] <= REPORT_ONSET_LOOKBACK:
+            # The drive's own following error, right after the feedback showed it standing
+            # off its setpoint and pushing: mechanical evidence corroborated by the drive
+            # (the run of evidence may have been cut short by an observer's stall, or by
+            # the drive faulting and no longer pushing).
+            self._drive_faults.pop(motor, None)
+            fault = (StallCause.EMCY, f"EMCY 0x{cp.EMCY_FOLLOWING_ERROR:04X} following error "
+                                      f"after {track.evidence[1]:.3f} rad at zero velocity")
         if fault is None:
             return []
         cause, description = fault

@@ -351,6 +351,55 @@ def test_a_report_without_current_feedback_does_not_count_its_heartbeat():
     assert not detector.heartbeat_trusted(2.0)
 
 
+FOLLOWING_ERROR_FAULT = DriveReport('FAULT', emcy_code=0x8611, emcy_active=True,
+                                    heartbeat_age=0.05)
+
+
+def test_a_following_error_report_right_after_mechanical_evidence_is_a_stuck_motor():
+    """A silent blockage mid-slew whose run of evidence an observer's stall cut short
+    (restart_evidence) before its time-out; the drive then faults on its own following
+    error: that is the blockage, a stuck motor (not only a drive fault)."""
+    rig = Rig()
+    rig.stream.set_target([3.0, 2.0, 2.0])
+    rig.run(0.3)
+    rig.motors[0].blocked = True
+    for _ in range(20):  # up to the first sample of evidence: standstill, off, pushing
+        rig.run(PERIOD)
+        if rig.detector._tracks[0].evidence is not None:
+            break
+    assert rig.detector._tracks[0].evidence is not None and rig.stalls == []
+    rig.detector.restart_evidence(0.3)  # the monitor was stalled
+    rig.motors[0].enabled = False  # the drive faults: no torque, setpoint slaved
+    rig.run(0.05)
+    (stall,) = rig.detector.update_drive_report(1, FOLLOWING_ERROR_FAULT, rig.t)
+    assert stall.motor == 1 and stall.cause is StallCause.EMCY
+    assert 'EMCY 0x8611 following error after' in stall.description
+    assert stall.angle == pytest.approx(rig.motors[0].theta)
+    assert rig.detector.drive_faults == ()
+
+
+def test_a_following_error_report_without_mechanical_evidence_is_a_drive_fault():
+    rig = Rig()
+    rig.stream.set_target([3.0, 2.0, 2.0])
+    rig.run(0.3)  # a healthy slew: no evidence ever
+    assert rig.detector.update_drive_report(1, FOLLOWING_ERROR_FAULT, rig.t) == []
+    assert rig.detector.drive_fault(1).kind is DriveFaultKind.DRIVE_FAULT
+    # Evidence older than REPORT_ONSET_LOOKBACK does not count either.
+    rig = Rig()
+    rig.stream.set_target([3.0, 2.0, 2.0])
+    rig.run(0.3)
+    rig.motors[0].blocked = True
+    for _ in range(20):
+        rig.run(PERIOD)
+        if rig.detector._tracks[0].evidence is not None:
+            break
+    rig.detector.restart_evidence(0.3)
+    rig.motors[0].enabled = False
+    rig.run(0.4)
+    assert rig.detector.update_drive_report(1, FOLLOWING_ERROR_FAULT, rig.t) == []
+    assert rig.detector.stalls == () and rig.detector.drive_fault(1) is not None
+
+
 def test_report_onset_is_the_standstill_that_began_just_before():
     rig = Rig()
     rig.stream.set_target([3.0, 2.0, 2.0])
