@@ -28,6 +28,9 @@ SPIN_SECONDS = 0.0003
 
 # How long before its deadline a cycle is computed (at most a quarter period).
 COMPUTE_LEAD_SECONDS = 0.0004
+# A SYNC gap at least this long restarts the setpoints from where the drives stand (s):
+# about three time constants of a drive's position loop, after which it has stopped.
+RESEAT_GAP_SECONDS = 0.05
 
 
 def drive_controlword(state: cp.Cia402State | None, *, enable: bool, fault_reset: bool,
@@ -175,7 +178,11 @@ class CyclicExchange:
                 earliest = max(now, last_sent + period / 4)
                 skipped = max(1, math.ceil((earliest - deadline) / period))
                 self._statistics.record_missed(skipped)
-                if skipped >= 2:
+                if skipped * period >= RESEAT_GAP_SECONDS:
+                    # Long enough for the drives to have slowed down at their last
+                    # targets: the next cycle restarts the stream from there. Shorter gaps
+                    # (a busy machine skips one or two cycles often) leave it alone, or
+                    # every slew would crawl from rest again and again.
                     self._resume_after_gap = True
                 deadline += skipped * period
                 if self._throttle('missed-sync'):

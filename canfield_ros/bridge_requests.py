@@ -127,6 +127,11 @@ class RequestSequencing:
             if recover:
                 d.reset_requested = d.cia402_state in (cp.Cia402State.FAULT,
                                                        cp.Cia402State.FAULT_REACTION_ACTIVE)
+                if not d.reset_requested:
+                    # An EMCY the drive did not fault on (it stayed enabled) is
+                    # acknowledged by recover, as a fault reset clears a faulted one; the
+                    # drive sends a new EMCY if the cause is still there.
+                    d.emcy_active = False
                 if d.running and abs(d.previous_setpoint - d.measured) \
                         > self.following_error_fault:
                     # Enabled but not following (e.g. an unreported blockage):

@@ -291,6 +291,19 @@ def test_a_drive_that_misses_a_sync_reports_unknown_velocity_and_torque(master_a
                                 .measured_velocity[1]), 1.0, 'fresh feedback again')
 
 
+def test_recover_acknowledges_an_emcy_the_drive_did_not_fault_on(master_and_drives):
+    md = master_and_drives()
+    master = md.master
+    assert master.enable(2.0).success
+    md.sim.drive(2).inject_emcy(0x4310)            # a temperature warning: no fault
+    md.wait(lambda: master.drive_snapshots()[1].emcy_active, 2.0, 'the EMCY')
+    assert master.drive_snapshots()[1].cia402_state is cp.Cia402State.OPERATION_ENABLED
+    outcome = master.recover(2.0)
+    assert outcome.success, outcome.message
+    drive = master.drive_snapshots()[1]
+    assert not drive.emcy_active and drive.last_emcy.error_code == 0x4310
+
+
 def test_a_drive_wanted_enabled_that_never_gets_there_is_reported(master_and_drives):
     md = master_and_drives()
     master = md.master
