@@ -134,6 +134,7 @@ MAX_STRING_BYTES = 255
 _FOLLOWING_ERROR_MONITOR_OFF = 0xFFFF_FFFF
 _MAX_SUBSTEP = 1e-3                # s
 _MAX_CATCH_UP = 2.0                # s of motion integrated at most per update
+_STARVED_SECONDS = 0.03            # an update gap this long: the simulator was not scheduled
 _COB_ID_INVALID = 0x8000_0000
 _COB_ID_EXTENDED = 0x2000_0000
 _CW_HOMING_START = 0x10
@@ -929,8 +930,15 @@ class SimulatedDrive:
         steps = max(1, math.ceil((now - start) / _MAX_SUBSTEP - 1e-9))
         dt_step = (now - start) / steps
         initial_velocity = self._velocity
+        # A simulator process that was not scheduled for a while catches up here with the
+        # targets it had; a real drive runs on meanwhile, so the late part of this
+        # interval is no evidence of a following error (it made a starved simulator
+        # fault a healthy drive with EMCY 0x8611).
+        starved = elapsed > _STARVED_SECONDS
         for i in range(steps):
             self._step(dt_step, start + (i + 1) * dt_step)
+            if starved:
+                self._following_error_since = None
         # Torque uses the mean acceleration of the interval, not that of the last sub-step.
         self._acceleration = (self._velocity - initial_velocity) / (now - start)
         self._time = now

@@ -344,6 +344,8 @@ class DriveSimulator:
         self._bus_args = (interface, channel, bitrate)
         self._tick_period = tick_period
         self._clock = clock
+        # time.time() − time.monotonic(): frames carry wall-clock timestamps.
+        self._wall_offset = time.time() - time.monotonic()
         self._logger = logger if logger is not None else _logger
         self._lock = threading.RLock()
         self._drives = self.config.make_drives(clock())
@@ -445,9 +447,23 @@ class DriveSimulator:
         timer.start()
 
     # -- threads -----------------------------------------------------------------------
+    def _frame_time(self, msg: can.Message) -> float:
+        """When ``msg`` reached the bus, on the simulator's clock (now if unknown).
+
+        A simulator process that was not scheduled for a while handles its queued frames
+        late; taken at their own times, the drives see each target when a real drive
+        would have, instead of all at once after a catch-up with the old one (which made
+        a starved simulator fault a healthy drive on following error).
+        """
+        now = self._clock()
+        if self._clock is not time.monotonic or not msg.timestamp:
+            return now
+        stamp = msg.timestamp - self._wall_offset
+        return min(now, max(stamp, now - 1.0))
+
     def _on_sync_frame(self, msg: can.Message) -> None:
         with self._lock:
-            now = self._clock()
+            now = self._frame_time(msg)
             frames: list[Frame] = []
             for drive in self._drives:
                 frames.extend(drive.on_sync(now))
@@ -455,7 +471,7 @@ class DriveSimulator:
 
     def _on_broadcast_frame(self, msg: can.Message) -> None:
         with self._lock:
-            now = self._clock()
+            now = self._frame_time(msg)
             frames: list[Frame] = []
             for drive in self._drives:
                 frames.extend(drive.on_frame(msg.arbitration_id, msg.data, now))
@@ -464,7 +480,7 @@ class DriveSimulator:
     def _on_node_frame(self, msg: can.Message) -> None:
         cob_id = msg.arbitration_id
         with self._lock:
-            now = self._clock()
+            now = self._frame_time(msg)
             frames: list[Frame] = []
             for drive in self._drives:
                 if drive.powered and drive.listens_to(cob_id):

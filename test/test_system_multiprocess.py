@@ -48,7 +48,7 @@ COUNT = 2 * math.pi / (1048576 * 100.0)
 #: "Within a few counts".
 FEW_COUNTS = 5 * COUNT
 #: How far the joint may settle from where it stood across a bridge restart, rad.
-RESUME_TOLERANCE = 2e-3
+RESUME_TOLERANCE = FEW_COUNTS  # the re-enabled drive settles where it stood
 #: The drives' consumer heartbeat time here, ms (config/drives.yaml: 1000). On a loaded
 #: 2-core machine the bridge's SYNC/heartbeat thread was seen stalled for 334 ms while
 #: other node processes started, which faults the drives before a test begins; the
