@@ -45,9 +45,10 @@ def test_parameter_defaults_equal_the_config_files():
     geometry.update(load_parameters(CONFIG / 'can_bus.yaml', '/canfield/can_bridge'))
     for name, value in bridge.items():
         assert DEFAULT_PARAMETERS[name] == value, name
-    for name in ('node_ids', 'joint_names', 'counts_per_rev', 'gear_ratio', 'direction',
-                 'zero_offset', 'rated_torque', 'master_node_id',
-                 'master_heartbeat_period_ms'):
+    shared = set(drives) & set(DEFAULT_PARAMETERS)
+    assert {'node_ids', 'device_files', 'extra_sdo_writes', 'master_heartbeat_timeout_ms',
+            'homing.method'} <= shared
+    for name in shared:
         assert DEFAULT_PARAMETERS[name] == drives[name], name
     for name in ('motor_limits.lower', 'motor_limits.upper'):
         assert DEFAULT_PARAMETERS[name] == geometry[name] == bridge[name], name
