@@ -14,6 +14,8 @@ from canfield_ros import kinematics as kin
 GEOMETRY = kin.Geometry(0.08, 0.12)
 LIMITS = kin.Limits((0.35,) * 3, (3.05,) * 3, 0.036, 0.12)
 ROUND_TRIP = 1e-12
+# Rounding of a closed-form solve, per unit of the condition number of the map solved.
+CONDITIONED_ROUNDING = 64 * np.finfo(float).eps
 PROPERTY = settings(derandomize=True, max_examples=300, deadline=None)
 
 geometries = st.builds(
@@ -142,6 +144,20 @@ def test_pointing_round_trip_on_every_branch(pose):
         assert np.all(diff <= ROUND_TRIP)
 
 
+def tpp_condition_number(theta: np.ndarray, arm: int) -> float:
+    """Condition number of (theta1, theta2, theta3) -> (theta, p, phi) at ``theta``, from
+    a central-difference Jacobian (its order of magnitude is all that is needed)."""
+    jacobian = np.empty((3, 3))
+    step = 1e-6
+    for i in range(3):
+        delta = np.zeros(3)
+        delta[i] = step
+        jacobian[:, i] = (kin.tpp_from_base_angles(GEOMETRY, theta + delta, arm=arm).tpp
+                          - kin.tpp_from_base_angles(GEOMETRY, theta - delta, arm=arm).tpp
+                          ) / (2 * step)
+    return float(np.linalg.cond(jacobian))
+
+
 @PROPERTY
 @given(theta=st.tuples(angles, angles, angles), arm=st.sampled_from([1, 2, 3]))
 def test_tpp_round_trip_for_every_reference_arm(theta, arm):
@@ -154,14 +170,21 @@ def test_tpp_round_trip_for_every_reference_arm(theta, arm):
     assume(abs(tpp.tpp[2]) < math.pi - 1e-6)
     configurations = kin.base_angles_from_tpp(GEOMETRY, tpp.tpp, arm=arm)
     assert int(configurations.degeneracy) == 0
+    # Exact to rounding, amplified by the conditioning of the (theta, p, phi) map there
+    # (near-singular configurations have condition numbers of 1e4-1e7: the few dozen
+    # roundings of the closed form then move the base angles by up to ~35 eps * cond over
+    # 2e4 sampled configurations; a property of the map, not of the code).
+    tolerance = ROUND_TRIP + CONDITIONED_ROUNDING * tpp_condition_number(theta, arm)
     wrapped = np.mod(theta, 2 * math.pi)
     errors = np.abs(np.angle(np.exp(1j * (configurations.base_angles - wrapped))))
     errors = np.where(configurations.valid[:, None], errors, np.inf).max(axis=-1)
-    assert errors.min() <= ROUND_TRIP
+    assert errors.min() <= tolerance
     # Every configuration found has the same (theta, p, phi) and the same pointing.
     for row in np.flatnonzero(configurations.valid):
-        again = kin.tpp_from_base_angles(GEOMETRY, configurations.base_angles[row], arm=arm)
-        np.testing.assert_allclose(again.tpp, tpp.tpp, atol=ROUND_TRIP)
+        found = configurations.base_angles[row]
+        again = kin.tpp_from_base_angles(GEOMETRY, found, arm=arm)
+        here = ROUND_TRIP + CONDITIONED_ROUNDING * tpp_condition_number(found, arm)
+        np.testing.assert_allclose(again.tpp, tpp.tpp, atol=max(tolerance, here))
         back = kin.pointing_from_base_angles(GEOMETRY, configurations.base_angles[row])
         assert_same_pointing(back, fk.tilt_azimuth_plunge, atol=1e-11)
     # (theta, p, phi) <-> pointing.
