@@ -548,6 +548,8 @@ class _MotorTrack:
     # or saturated torque), however short its run: (time, |error| rad). Kept across
     # restarts: it corroborates a following-error report of the drive itself.
     evidence: tuple[float, float] | None = None
+    # The last sample read a standstill velocity although the position had moved.
+    still_but_moved: bool = False
 
     def restart(self) -> None:
         self.standstill_since = self.error_since = self.torque_since = None
@@ -719,11 +721,21 @@ class StallDetector:
                 continue
             if not gap <= limits.max_sample_gap:  # also true for the first sample (NaN)
                 track.restart()
+            # Two samples in a row that read a standstill velocity while the position kept
+            # moving are no standstill (a velocity estimated from late, bunched TPDOs can
+            # read 0 while the motor runs); one alone is a motor that stopped within the
+            # period.
+            moved = math.isfinite(track.position) and gap <= limits.max_sample_gap and \
+                abs(position - track.position) > 2.0 * limits.stall_velocity * max(
+                    gap, limits.feedback_period)
+            slow = abs(velocity) < limits.stall_velocity
+            contradicted = slow and moved and track.still_but_moved
+            track.still_but_moved = slow and moved
             track.position = position
             track.velocity = velocity
             track.effort = effort
             track.error = abs(setpoint - position)
-            standstill = abs(velocity) < limits.stall_velocity
+            standstill = slow and not contradicted
             if not standstill:
                 track.restart()
                 track.moving = True

@@ -636,3 +636,23 @@ def test_halt_bit_in_the_report_suppresses_following_error_without_torque_feedba
         stalls += detector.update_feedback(FeedbackSample.from_arrays(
             k * PERIOD, [1.0, 1.0, 1.0], [0, 0, 0], [1.2, 1.0, 1.0]))
     assert [s.motor for s in stalls] == [1]
+
+
+def test_a_moving_motor_whose_velocity_reads_zero_is_not_stuck():
+    # Soak, slew 235: the motor ran at about -0.9 rad/s (its positions advanced every
+    # cycle) while the velocity, estimated from late and bunched TPDOs, read about 0; with
+    # the setpoint 0.07 rad ahead that was "following error at zero velocity": stuck.
+    detector = StallDetector()
+    stalls = []
+    for k in range(40):
+        position = 2.0 - 0.009 * k
+        stalls += detector.update_feedback(FeedbackSample.from_arrays(
+            k * PERIOD, [position, 2.0, 2.0], [-0.03, 0.0, 0.0],
+            [position - 0.073, 2.0, 2.0], [0.5, 0.0, 0.0]))
+    assert stalls == []
+    # The same error with the position truly still is evidence, and latches.
+    for k in range(40, 80):
+        stalls += detector.update_feedback(FeedbackSample.from_arrays(
+            k * PERIOD, [1.64, 2.0, 2.0], [0.0, 0.0, 0.0], [1.567, 2.0, 2.0],
+            [0.5, 0.0, 0.0]))
+    assert [s.motor for s in stalls] == [1]
