@@ -514,9 +514,14 @@ def test_killed_bridge_stops_the_drives_and_a_new_bridge_resumes(nodes, spinner,
     status = client.wait_status()
     assert status['result'] == 'accepted', status
     wait_for(lambda: np.allclose(probe.truth(), home, atol=1e-4), 5.0, 'the new target', nodes)
-    streamed = probe.since('joint_setpoints', resume_at)
-    setpoints = np.array([m.position for _, m in streamed])
-    stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for _, m in streamed])
+    # From the last setpoint before the command on: the first one after it may already
+    # carry the first step toward home (the command and the SYNC race), so it is the steps
+    # that must stay under the velocity limit, starting where the joint was held.
+    before = [m for t, m in probe.since('joint_setpoints', recover_at) if t < resume_at]
+    assert before, 'no setpoint between recover and the new command'
+    streamed = [before[-1]] + [m for _, m in probe.since('joint_setpoints', resume_at)]
+    setpoints = np.array([m.position for m in streamed])
+    stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in streamed])
     # A jump is a step beyond what the velocity limit (2 rad/s) allows between two stamps
     # (samples lost on the way, sensor-data QoS, do not count), with slack for the
     # publishing jitter of the stamps; the old plan's end, for one, is > 0.2 rad away.
