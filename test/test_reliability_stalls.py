@@ -207,12 +207,17 @@ def test_a_quick_drive_reboot_reaches_fault_and_the_controller(nodes, spinner, r
     wait_for(lambda: abs(probe.truth()[1] - start[1]) > 0.15, 5.0, 'the slew', nodes)
     client.call('drive_sim/power_cycle_motor2', timeout=5.0)
 
+    # Another drive fault of motor 2 may be reported first (e.g. an EMCY it sent before it
+    # lost power, seen once in four clean CI runs); the reboot must follow, and nothing is
+    # ever a stuck motor.
     def rebooted() -> bool:
         message = probe.latest('fault')
-        return message is not None and fault_values(message)['faulted_motors'] == '2'
+        return message is not None and '2: reboot:' in fault_values(message)['drive_faults']
     wait_for(rebooted, 5.0, 'the reboot reported', nodes)
     values = fault_values(probe.latest('fault'))
     assert values['fault_class'] == 'reboot' and values['stuck_motors'] == '', values
+    assert all(fault_values(m)['stuck_motors'] == '' for _, m in probe.since('fault')), \
+        'a stuck motor was reported'
     # The controller got it too (its own subscription; delivery order across subscribers
     # is not guaranteed): it holds.
     wait_for(lambda: controller_mode(client) == 'fault', 5.0, 'the controller to hold', nodes)
