@@ -469,9 +469,12 @@ def test_bridge_boots_drives_on_vcan0(can_channel, candump_records, python_proce
         return all(values(m).get('boot') == 'configured' for m in (1, 2, 3))
 
     def operational_seen(since: float, nodes=NODE_IDS) -> bool:
-        beats = {f.arbitration_id for f in frames_now()
-                 if f.timestamp >= since and bytes(f.data) == b'\x05'}
-        return all(0x700 + n in beats for n in nodes)
+        # An operational heartbeat can come before the first SYNC after the NMT start:
+        # wait for a TPDO1 too, which check_log looks for before the power cycle.
+        frames = [f for f in frames_now() if f.timestamp >= since]
+        beats = {f.arbitration_id for f in frames if bytes(f.data) == b'\x05'}
+        tpdos = {f.arbitration_id for f in frames}
+        return all(0x700 + n in beats and 0x180 + n in tpdos for n in nodes)
 
     bridge_exit = sim_exit = None
     try:
