@@ -142,23 +142,15 @@ class SdoChannel:
     def upload(self, read: SdoRead) -> int:
         """Read one integer object (expedited or segmented, as the drive answers)."""
         what = f'SDO read of {read.address} ({read.purpose})'
-        with self._lock:
-            self._begin(read.address.index, read.address.subindex)
-            try:
-                data = self._client.upload(read.address.index, read.address.subindex)
-            except (SdoAbortedError, SdoCommunicationError, can.CanError, OSError) as error:
-                raise self._describe(error, what) from error
-            finally:
-                self._end()
-            self.transfers += 1
+        data = self.upload_bytes(read.address.index, read.address.subindex, what)
         if len(data) < read.size:
             raise BootError(f'{what}: node {self.node_id} answered {len(data)} bytes, '
                             f'expected {read.size}')
         return read.value(data)
 
-    def upload_bytes(self, index: int, subindex: int) -> bytes:
+    def upload_bytes(self, index: int, subindex: int, what: str | None = None) -> bytes:
         """Read any object as raw bytes (segmented for long ones)."""
-        what = f'SDO read of {format_address(index, subindex)}'
+        what = what or f'SDO read of {format_address(index, subindex)}'
         with self._lock:
             self._begin(index, subindex)
             try:
