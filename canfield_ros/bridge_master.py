@@ -52,6 +52,7 @@ import numpy as np
 
 from canfield_ros import canopen_protocol as cp
 from canfield_ros import drive_description as ddesc
+from canfield_ros import validation
 from canfield_ros.bridge_statistics import CycleStatistics
 from canfield_ros.bus_link import BusLink, BusState, frame_bits
 from canfield_ros.can_bus import FrameDispatcher, open_bus
@@ -191,14 +192,14 @@ class BridgeMaster(BootAndHoming, RequestSequencing, CyclicExchange):
         self.following_error_fault = self._checked_positive(
             'following_error_fault', following_error_fault)
         period_ms = self.master_heartbeat_period * 1000.0
-        cp._checked_int('heartbeat_period_ms', heartbeat_period_ms, 1, 0xFFFF)
-        cp._checked_int('master_heartbeat_timeout_ms', master_heartbeat_timeout_ms, 0, 0xFFFF)
+        validation.integer_in_range('heartbeat_period_ms', heartbeat_period_ms, 1, 0xFFFF)
+        validation.integer_in_range('master_heartbeat_timeout_ms', master_heartbeat_timeout_ms, 0, 0xFFFF)
         if master_heartbeat_timeout_ms and master_heartbeat_timeout_ms < 2.0 * period_ms:
             raise ValueError(f'master_heartbeat_timeout_ms = {master_heartbeat_timeout_ms} '
                              f'must be at least twice the master heartbeat period '
                              f'({period_ms:g} ms), or the drives fault on a single late '
                              'heartbeat')
-        cp._checked_int('following_error_timeout_ms', following_error_timeout_ms, 0, 0xFFFF)
+        validation.integer_in_range('following_error_timeout_ms', following_error_timeout_ms, 0, 0xFFFF)
         self.heartbeat_period_ms = heartbeat_period_ms
         self.master_heartbeat_timeout_ms = master_heartbeat_timeout_ms
         self.following_error_window = self._checked_positive('following_error_window',

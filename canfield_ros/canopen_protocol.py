@@ -29,13 +29,14 @@ from __future__ import annotations
 
 import enum
 import math
-import operator
 import struct
 from dataclasses import dataclass, field
 from typing import overload
 
 import numpy as np
 import numpy.typing as npt
+
+from canfield_ros.validation import integer_in_range
 
 __all__ = [
     'ProtocolError',
@@ -92,20 +93,6 @@ INT32_MIN, INT32_MAX = -(1 << 31), (1 << 31) - 1
 UINT8_MAX, UINT16_MAX, UINT32_MAX = 0xFF, 0xFFFF, 0xFFFF_FFFF
 
 
-def _checked_int(name: str, value: object, low: int, high: int) -> int:
-    """Return ``value`` as an ``int`` in ``[low, high]`` or raise ValueError naming it."""
-    if isinstance(value, bool):
-        raise ValueError(f'{name} must be an integer, got bool {value!r}')
-    try:
-        as_int = operator.index(value)  # type: ignore[arg-type]
-    except TypeError:
-        raise ValueError(
-            f'{name} must be an integer, got {type(value).__name__} {value!r}') from None
-    if not low <= as_int <= high:
-        raise ValueError(f'{name} = {as_int} is outside [{low}, {high}]')
-    return as_int
-
-
 def _checked_length(kind: str, data: bytes | bytearray | memoryview, length: int) -> bytes:
     raw = bytes(data)
     if len(raw) != length:
@@ -144,7 +131,7 @@ def validate_node_id(node: int) -> int:
     int
         The node id.
     """
-    return _checked_int('node id', node, 1, 127)
+    return integer_in_range('node id', node, 1, 127)
 
 
 def emcy_cob_id(node: int) -> int:
@@ -237,7 +224,7 @@ def classify_cob_id(cob_id: int) -> tuple[FrameKind, int | None]:
     tuple of (FrameKind, int or None)
         The function and the node id (None for NMT, SYNC, TIME and unknown ids).
     """
-    cob_id = _checked_int('COB-ID', cob_id, 0, 0x7FF)
+    cob_id = integer_in_range('COB-ID', cob_id, 0, 0x7FF)
     if cob_id == NMT_COB_ID:
         return FrameKind.NMT, None
     if cob_id == SYNC_COB_ID:
@@ -266,8 +253,8 @@ def encode_rpdo1(controlword: int, target_position: int) -> bytes:
     bytes
         6 bytes, little-endian.
     """
-    return _U16_I32.pack(_checked_int('controlword', controlword, 0, UINT16_MAX),
-                         _checked_int('target_position', target_position, INT32_MIN, INT32_MAX))
+    return _U16_I32.pack(integer_in_range('controlword', controlword, 0, UINT16_MAX),
+                         integer_in_range('target_position', target_position, INT32_MIN, INT32_MAX))
 
 
 def decode_rpdo1(data: bytes | bytearray | memoryview) -> tuple[int, int]:
@@ -278,8 +265,8 @@ def decode_rpdo1(data: bytes | bytearray | memoryview) -> tuple[int, int]:
 
 def encode_tpdo1(statusword: int, position_actual: int) -> bytes:
     """Encode TPDO1: statusword 0x6041 (u16) and position actual 0x6064 (i32, counts)."""
-    return _U16_I32.pack(_checked_int('statusword', statusword, 0, UINT16_MAX),
-                         _checked_int('position_actual', position_actual, INT32_MIN, INT32_MAX))
+    return _U16_I32.pack(integer_in_range('statusword', statusword, 0, UINT16_MAX),
+                         integer_in_range('position_actual', position_actual, INT32_MIN, INT32_MAX))
 
 
 def decode_tpdo1(data: bytes | bytearray | memoryview) -> tuple[int, int]:
@@ -290,8 +277,8 @@ def decode_tpdo1(data: bytes | bytearray | memoryview) -> tuple[int, int]:
 
 def encode_tpdo2(velocity_actual: int, torque_actual: int) -> bytes:
     """Encode TPDO2: velocity actual 0x606C (i32, counts/s), torque actual 0x6077 (i16, ‰)."""
-    return _I32_I16.pack(_checked_int('velocity_actual', velocity_actual, INT32_MIN, INT32_MAX),
-                         _checked_int('torque_actual', torque_actual, INT16_MIN, INT16_MAX))
+    return _I32_I16.pack(integer_in_range('velocity_actual', velocity_actual, INT32_MIN, INT32_MAX),
+                         integer_in_range('torque_actual', torque_actual, INT16_MIN, INT16_MAX))
 
 
 def decode_tpdo2(data: bytes | bytearray | memoryview) -> tuple[int, int]:
@@ -304,7 +291,7 @@ def encode_sync(counter: int | None = None) -> bytes:
     """Encode a SYNC frame: empty, or one counter byte (1..240) if ``counter`` is given."""
     if counter is None:
         return b''
-    return bytes([_checked_int('SYNC counter', counter, 1, 240)])
+    return bytes([integer_in_range('SYNC counter', counter, 1, 240)])
 
 
 def decode_sync(data: bytes | bytearray | memoryview) -> int | None:
@@ -352,7 +339,7 @@ def encode_nmt(command: NmtCommand | int, node: int = 0) -> bytes:
     except ValueError:
         raise ValueError(f'NMT command {command!r} is not one of '
                          f'{[hex(c) for c in NmtCommand]}') from None
-    return bytes([command, _checked_int('NMT node id', node, 0, 127)])
+    return bytes([command, integer_in_range('NMT node id', node, 0, 127)])
 
 
 def decode_nmt(data: bytes | bytearray | memoryview) -> tuple[NmtCommand, int]:
@@ -449,7 +436,7 @@ def describe_emcy_code(error_code: int) -> str:
     str
         E.g. ``'following error'`` or ``'temperature (0x4210)'``.
     """
-    code = _checked_int('EMCY error code', error_code, 0, UINT16_MAX)
+    code = integer_in_range('EMCY error code', error_code, 0, UINT16_MAX)
     if code in _EMCY_SPECIFIC:
         return _EMCY_SPECIFIC[code]
     high = code >> 8
@@ -499,8 +486,8 @@ def encode_emcy(error_code: int, error_register: int, vendor: bytes = b'') -> by
     ValueError
         If a field is out of range or ``vendor`` is longer than 5 bytes.
     """
-    code = _checked_int('EMCY error code', error_code, 0, UINT16_MAX)
-    register = _checked_int('EMCY error register', error_register, 0, UINT8_MAX)
+    code = integer_in_range('EMCY error code', error_code, 0, UINT16_MAX)
+    register = integer_in_range('EMCY error register', error_register, 0, UINT8_MAX)
     vendor = bytes(vendor)
     if len(vendor) > 5:
         raise ValueError(f'EMCY vendor data has {len(vendor)} bytes; at most 5 fit')
@@ -572,8 +559,8 @@ _SDO_HEADER = struct.Struct('<BHB')
 
 
 def _sdo(command: int, index: int, subindex: int, payload: bytes = b'') -> bytes:
-    index = _checked_int('SDO index', index, 0, UINT16_MAX)
-    subindex = _checked_int('SDO subindex', subindex, 0, UINT8_MAX)
+    index = integer_in_range('SDO index', index, 0, UINT16_MAX)
+    subindex = integer_in_range('SDO subindex', subindex, 0, UINT8_MAX)
     return _SDO_HEADER.pack(command, index, subindex) + payload.ljust(4, b'\x00')
 
 
@@ -608,7 +595,7 @@ def encode_sdo_download_response(index: int, subindex: int) -> bytes:
 
 def encode_sdo_abort(index: int, subindex: int, abort_code: int) -> bytes:
     """Encode an SDO abort transfer frame with a u32 ``abort_code``, 8 bytes."""
-    code = _checked_int('SDO abort code', abort_code, 0, UINT32_MAX)
+    code = integer_in_range('SDO abort code', abort_code, 0, UINT32_MAX)
     return _sdo(0x80, index, subindex, struct.pack('<I', code))
 
 
@@ -723,7 +710,7 @@ def sdo_command_specifier(data: bytes | bytearray | memoryview) -> int:
 
 def encode_sdo_segmented_download_request(index: int, subindex: int, size: int) -> bytes:
     """Initiate a segmented download of ``size`` bytes (size indicated), 8 bytes."""
-    return _sdo(0x21, index, subindex, struct.pack('<I', _checked_int(
+    return _sdo(0x21, index, subindex, struct.pack('<I', integer_in_range(
         'SDO size', size, 0, UINT32_MAX)))
 
 
@@ -731,7 +718,7 @@ def _segment(command: int, toggle: int, data: bytes, last: bool) -> bytes:
     data = bytes(data)
     if len(data) > 7:
         raise ValueError(f'SDO segment data must have 0..7 bytes, got {len(data)}')
-    toggle = _checked_int('SDO toggle bit', toggle, 0, 1)
+    toggle = integer_in_range('SDO toggle bit', toggle, 0, 1)
     return bytes([command | (toggle << 4) | ((7 - len(data)) << 1) | int(bool(last))]) + \
         data.ljust(7, b'\x00')
 
@@ -743,18 +730,18 @@ def encode_sdo_download_segment(toggle: int, data: bytes, last: bool) -> bytes:
 
 def encode_sdo_download_segment_response(toggle: int) -> bytes:
     """The server's confirmation of a download segment, 8 bytes."""
-    return bytes([0x20 | (_checked_int('SDO toggle bit', toggle, 0, 1) << 4)]) + bytes(7)
+    return bytes([0x20 | (integer_in_range('SDO toggle bit', toggle, 0, 1) << 4)]) + bytes(7)
 
 
 def encode_sdo_segmented_upload_response(index: int, subindex: int, size: int) -> bytes:
     """The server's initiate-upload response of a segmented upload of ``size`` bytes."""
-    return _sdo(0x41, index, subindex, struct.pack('<I', _checked_int(
+    return _sdo(0x41, index, subindex, struct.pack('<I', integer_in_range(
         'SDO size', size, 0, UINT32_MAX)))
 
 
 def encode_sdo_upload_segment_request(toggle: int) -> bytes:
     """The client's request for the next upload segment, 8 bytes."""
-    return bytes([0x60 | (_checked_int('SDO toggle bit', toggle, 0, 1) << 4)]) + bytes(7)
+    return bytes([0x60 | (integer_in_range('SDO toggle bit', toggle, 0, 1) << 4)]) + bytes(7)
 
 
 def encode_sdo_upload_segment(toggle: int, data: bytes, last: bool) -> bytes:
@@ -847,7 +834,7 @@ def state_from_statusword(statusword: int) -> Cia402State:
         If the state bits match no state (e.g. 0x0001), or the word is not a u16.
     """
     try:
-        sw = _checked_int('statusword', statusword, 0, UINT16_MAX)
+        sw = integer_in_range('statusword', statusword, 0, UINT16_MAX)
     except ValueError as error:
         raise ProtocolError(str(error)) from None
     for mask, value, state in _STATUSWORD_PATTERNS:
@@ -930,7 +917,7 @@ def command_from_controlword(controlword: int) -> Cia402Command:
     ValueError
         If ``controlword`` is not a u16.
     """
-    cw = _checked_int('controlword', controlword, 0, UINT16_MAX)
+    cw = integer_in_range('controlword', controlword, 0, UINT16_MAX)
     if cw & CW_FAULT_RESET_BIT:
         return Cia402Command.FAULT_RESET
     if not cw & 0x02:
@@ -1003,7 +990,7 @@ def next_state(state: Cia402State, controlword: int, previous_controlword: int) 
     if not isinstance(state, Cia402State):
         raise ValueError(f'state {state!r} is not a Cia402State')
     command = command_from_controlword(controlword)
-    previous = _checked_int('previous_controlword', previous_controlword, 0, UINT16_MAX)
+    previous = integer_in_range('previous_controlword', previous_controlword, 0, UINT16_MAX)
     if state is _S.FAULT:
         if is_fault_reset_edge(controlword, previous):
             return _S.SWITCH_ON_DISABLED                                    # 15
@@ -1060,7 +1047,7 @@ def controlword_toward(state: Cia402State,
     if target not in _RANK:
         raise ValueError(f'target state {target!r} is not one of '
                          f'{[s.name for s in _WALKABLE_TARGETS]}')
-    previous = _checked_int('previous_controlword', previous_controlword, 0, UINT16_MAX)
+    previous = integer_in_range('previous_controlword', previous_controlword, 0, UINT16_MAX)
     if state is _S.FAULT:
         return CW_DISABLE_VOLTAGE if previous & CW_FAULT_RESET_BIT else CW_FAULT_RESET_BIT
     if state not in _RANK:
@@ -1102,7 +1089,7 @@ class MotorUnits:
     zero_offset: float = 0.0
 
     def __post_init__(self) -> None:
-        _checked_int('counts_per_rev', self.counts_per_rev, 1, INT32_MAX)
+        integer_in_range('counts_per_rev', self.counts_per_rev, 1, INT32_MAX)
         if isinstance(self.gear_ratio, bool) or not isinstance(self.gear_ratio, (int, float)) \
                 or not math.isfinite(self.gear_ratio) or self.gear_ratio <= 0.0:
             raise ValueError(f'gear_ratio = {self.gear_ratio!r} must be a finite number > 0')

@@ -119,6 +119,7 @@ from canopen.objectdictionary import datatypes as dt
 
 from canfield_ros import canopen_protocol as cp
 from canfield_ros import drive_description as dd
+from canfield_ros import validation
 from canfield_ros.canopen_protocol import Cia402State, MotorUnits, NmtCommand, NmtState
 
 __all__ = ['Frame', 'MotorModelParameters', 'SimulatedDrive', 'BlockageMode',
@@ -827,7 +828,7 @@ class SimulatedDrive:
         now : float or None
             Advance the model to this time first.
         """
-        code = cp._checked_int('EMCY code', code, 0, cp.UINT16_MAX)
+        code = validation.integer_in_range('EMCY code', code, 0, cp.UINT16_MAX)
         if now is not None:
             self.update(now)
         if fault:
@@ -864,7 +865,7 @@ class SimulatedDrive:
             stored to the application).
         """
         key = self._fault_key(index, subindex)
-        self._sdo_aborts[key] = cp._checked_int('SDO abort code', code, 1, cp.UINT32_MAX)
+        self._sdo_aborts[key] = validation.integer_in_range('SDO abort code', code, 1, cp.UINT32_MAX)
 
     def inject_sdo_silence(self, index: int | None = None,
                            subindex: int | None = None) -> None:
@@ -893,7 +894,7 @@ class SimulatedDrive:
                                  (3, revision, 'revision'), (4, serial, 'serial')):
             if value is None:
                 continue
-            self._identity_override[sub] = cp._checked_int(name, value, 0, cp.UINT32_MAX)
+            self._identity_override[sub] = validation.integer_in_range(name, value, 0, cp.UINT32_MAX)
         self._reset_identity()
 
     def clear_identity_override(self) -> None:
@@ -909,9 +910,9 @@ class SimulatedDrive:
 
     @staticmethod
     def _fault_key(index: int, subindex: int | None) -> tuple[int, int | None]:
-        index = cp._checked_int('object index', index, 0, cp.UINT16_MAX)
+        index = validation.integer_in_range('object index', index, 0, cp.UINT16_MAX)
         if subindex is not None:
-            subindex = cp._checked_int('object sub-index', subindex, 0, cp.UINT8_MAX)
+            subindex = validation.integer_in_range('object sub-index', subindex, 0, cp.UINT8_MAX)
         return index, subindex
 
     # ----------------------------------------------------------------------------------
