@@ -42,6 +42,7 @@ __all__ = [
     "Geometry",
     "Limits",
     "ForwardKinematics",
+    "ArmCircle",
     "InverseKinematics",
     "BranchSolutions",
     "TppResult",
@@ -50,6 +51,9 @@ __all__ = [
     "hinge_directions",
     "hinge_axes",
     "midpoints",
+    "mirror_normal",
+    "arm_sine",
+    "arm_circle",
     "direction_from_tilt_azimuth",
     "tilt_azimuth_from_direction",
     "forward_kinematics",
@@ -393,8 +397,20 @@ def tilt_azimuth_from_direction(
     return tilt, azimuth
 
 
-def _mirror_normal(tilt: NDArray[np.float64], azimuth: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Unit normal ``n`` of the mirror plane for a pointing direction (n = unit(a + z))."""
+def mirror_normal(tilt: NDArray[np.float64], azimuth: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Unit normal ``n`` of the mirror plane for a pointing direction (n = unit(a + z)).
+
+    Parameters
+    ----------
+    tilt, azimuth : ndarray, shape (...)
+        Pointing direction ``a`` (rad), see :func:`direction_from_tilt_azimuth`.
+
+    Returns
+    -------
+    ndarray, shape (..., 3)
+        ``n`` in the base frame; the distal plate is the base plate mirrored in the
+        plane through ``plunge n / 2`` with normal ``n``.
+    """
     half = 0.5 * tilt
     sin_half = np.sin(half)
     return np.stack(
@@ -584,7 +600,7 @@ def _pointing_rows(geometry: Geometry, theta: NDArray[np.float64]) -> NDArray[np
 # --------------------------------------------------------------------------------------
 
 
-def _arm_sine(
+def arm_sine(
     geometry: Geometry, normal: NDArray[np.float64], offset: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Per-arm ``delta_i`` and ``s_i`` with ``sin(theta_i - delta_i) = s_i`` on ``Pi``.
@@ -592,6 +608,20 @@ def _arm_sine(
     ``M_i`` lies on ``Pi`` iff ``A (r - l cos t) + N l sin t = c`` with ``A = n.u_i`` and
     ``N = n_z``, i.e. ``l R sin(t - delta) = c - A r`` with ``R = hypot(A, N)`` and
     ``delta = atan2(A, N)``.
+
+    Parameters
+    ----------
+    geometry : Geometry
+    normal : ndarray, shape (..., 3)
+        Mirror-plane normal ``n`` (see :func:`mirror_normal`).
+    offset : ndarray, shape (...)
+        ``c``: the plane ``Pi`` is ``{x : n.x = c}`` (m).
+
+    Returns
+    -------
+    delta, sine : ndarray, shape (..., 3)
+        Per arm; ``|sine| > 1`` where the arm cannot reach ``Pi`` (NaN where ``n``
+        makes the equation degenerate).
     """
     along = np.einsum("...j,ij->...i", normal, _U)  # A_i, shape (..., 3)
     n_z = normal[..., 2:3]
@@ -662,9 +692,9 @@ def _solve_arms(
     limits: Limits | None,
 ) -> InverseKinematics:
     tilt, azimuth, plunge = pose[..., 0], pose[..., 1], pose[..., 2]
-    normal = _mirror_normal(tilt, azimuth)
+    normal = mirror_normal(tilt, azimuth)
     offset = plunge * normal[..., 2]
-    delta, sine = _arm_sine(geometry, normal, offset)
+    delta, sine = arm_sine(geometry, normal, offset)
     with np.errstate(invalid="ignore"):
         tilt_failure = ~(normal[..., 2] > _DEGENERACY_TOL)
         reach_failure = ~(np.abs(sine) <= 1.0)
@@ -999,8 +1029,20 @@ def all_base_angle_branches(
 
 
 @dataclass(frozen=True)
-class _Circle:
-    """Circle K of arm k: centre q, radius rho, in-plane axes e1, e2; leading shape (...)."""
+class ArmCircle:
+    """Circle K of arm k: centre q, radius rho, in-plane axes e1, e2; leading shape (...).
+
+    Attributes
+    ----------
+    center : ndarray, shape (..., 3)
+        Centre q (m, base frame).
+    radius : ndarray, shape (...)
+        Radius rho (m).
+    e1, e2 : ndarray, shape (..., 3)
+        Orthonormal axes of the circle's plane; ``e1`` points from q to the base hinge.
+    degeneracy : ndarray of int, shape (...)
+        :class:`TppDegeneracy` code per sample.
+    """
 
     center: NDArray[np.float64]
     radius: NDArray[np.float64]
@@ -1009,10 +1051,24 @@ class _Circle:
     degeneracy: NDArray[np.int64]
 
 
-def _circle(
+def arm_circle(
     geometry: Geometry, arm_index: int, theta: NDArray[np.float64], plunge: NDArray[np.float64]
-) -> _Circle:
-    """Circle K where sphere(M_k, l) meets sphere(C, d); both pass through B_k."""
+) -> ArmCircle:
+    """Circle K where sphere(M_k, l) meets sphere(C, d); both pass through B_k.
+
+    Parameters
+    ----------
+    geometry : Geometry
+    arm_index : int
+        Arm k, 0-based.
+    theta, plunge : ndarray, shape (...)
+        Base angle theta_k (rad) and plunge p (m).
+
+    Returns
+    -------
+    ArmCircle
+        The circle on which arm k's distal hinge lies; shape (...).
+    """
     u = _U[arm_index]
     hinge = geometry.r * u
     mid = (geometry.r - geometry.l * np.cos(theta))[..., None] * u + (
@@ -1041,7 +1097,7 @@ def _circle(
         TppDegeneracy.SPHERES_COINCIDE,
         np.where(point, TppDegeneracy.CIRCLE_IS_POINT, TppDegeneracy.NONE),
     ).astype(np.int64)
-    return _Circle(center=center, radius=radius, e1=e1, e2=np.array(e2), degeneracy=degeneracy)
+    return ArmCircle(center=center, radius=radius, e1=e1, e2=np.array(e2), degeneracy=degeneracy)
 
 
 @dataclass(frozen=True)
@@ -1064,7 +1120,7 @@ class TppResult:
     arm: int
 
 
-def _phi_on_circle(circle: _Circle, distal_hinge: NDArray[np.float64]) -> NDArray[np.float64]:
+def _phi_on_circle(circle: ArmCircle, distal_hinge: NDArray[np.float64]) -> NDArray[np.float64]:
     offset = distal_hinge - circle.center
     return np.arctan2(
         np.einsum("...j,...j->...", offset, circle.e2),
@@ -1081,7 +1137,7 @@ def _tpp_result(
     no_plane: NDArray[np.bool_],
 ) -> TppResult:
     with np.errstate(invalid="ignore"):
-        circle = _circle(geometry, arm_index, theta_k, plunge)
+        circle = arm_circle(geometry, arm_index, theta_k, plunge)
         phi = _phi_on_circle(circle, distal_hinge)
         hinge = geometry.r * _U[arm_index]
         at_hinge = np.linalg.norm(distal_hinge - hinge, axis=-1) <= _DEGENERACY_TOL * geometry.l
@@ -1170,7 +1226,7 @@ def _plane_from_tpp(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]]:
     """Mirror plane (n, c), degeneracy and D_k for (theta, p, phi) of arm k."""
     theta_k, plunge, phi = values[..., 0], values[..., 1], values[..., 2]
-    circle = _circle(geometry, arm_index, theta_k, plunge)
+    circle = arm_circle(geometry, arm_index, theta_k, plunge)
     distal = circle.center + circle.radius[..., None] * (
         np.cos(phi)[..., None] * circle.e1 + np.sin(phi)[..., None] * circle.e2
     )
@@ -1231,7 +1287,7 @@ def base_angles_from_tpp(
     normal, offset, degeneracy, _ = _plane_from_tpp(geometry, arm_index, values)
     theta_k = _wrap_to_2pi(values[..., 0])
     plunge = values[..., 1]
-    delta, sine = _arm_sine(geometry, normal, offset)
+    delta, sine = arm_sine(geometry, normal, offset)
     others = [i for i in range(ARM_COUNT) if i != arm_index]
     branches = np.full((4, ARM_COUNT), -1, dtype=np.int64)
     branches[:, others] = _TPP_BRANCH_PAIRS
@@ -1286,7 +1342,7 @@ def _tpp_knee_out_scalar(
     ux, uy = _UX[arm_index], _UY[arm_index]
     cos_t, sin_t = float(np.cos(theta_k)), float(np.sin(theta_k))
     radial = r - l * cos_t
-    # Circle K of the arm (see _circle).
+    # Circle K of the arm (see arm_circle).
     axis = (radial * ux, radial * uy, l * sin_t - plunge)
     separation = math.sqrt(axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2])
     if not separation > tol:
@@ -1366,10 +1422,10 @@ def tpp_from_pointing(
     arm_index = _check_arm(arm)
     pose = _check_pointing(pointing)
     branch_code = int(_as_branches(branch)[0])
-    normal = _mirror_normal(pose[..., 0], pose[..., 1])
+    normal = mirror_normal(pose[..., 0], pose[..., 1])
     plunge = pose[..., 2]
     offset = plunge * normal[..., 2]
-    delta, sine = _arm_sine(geometry, normal, offset)
+    delta, sine = arm_sine(geometry, normal, offset)
     with np.errstate(invalid="ignore"):
         no_plane = ~(np.abs(sine[..., arm_index]) <= 1.0) | ~(normal[..., 2] > _DEGENERACY_TOL)
     theta_k = _roots(delta[..., arm_index], sine[..., arm_index], np.int64(branch_code))

@@ -32,16 +32,15 @@ from canfield_ros.kinematics import (
     Failure,
     Geometry,
     Limits,
-    _U,
-    _Z,
-    _arm_sine,
-    _check_arm,
-    _circle,
-    _mirror_normal,
+    arm_circle,
+    arm_sine,
     base_angles_from_tpp,
     direction_from_tilt_azimuth,
+    hinge_directions,
+    mirror_normal,
     tilt_azimuth_from_direction,
 )
+from canfield_ros.validation import integer_in_range
 
 __all__ = [
     "DirectionGrid",
@@ -49,6 +48,7 @@ __all__ = [
     "plunge_interval",
     "NominalWorkspace",
     "nominal_workspace",
+    "azimuth_extent",
     "StuckMotorSolution",
     "pointing_with_stuck_motor",
     "ReducedWorkspace",
@@ -58,6 +58,16 @@ __all__ = [
     "TppRegion",
     "tpp_feasible_region",
 ]
+
+#: Unit vectors u_i toward the base hinges (rows) and the base frame's z axis.
+_U = hinge_directions()
+_Z = np.array([0.0, 0.0, 1.0])
+
+
+def _arm_index(arm: int, name: str = "arm") -> int:
+    """0-based index of arm (motor) ``arm`` = 1, 2 or 3, else ValueError naming it."""
+    return integer_in_range(name, arm, 1, ARM_COUNT) - 1
+
 
 _HALF_PI = 0.5 * np.pi
 _HEMISPHERE = 2.0 * np.pi
@@ -166,7 +176,7 @@ def plunge_interval(
     azimuth = _as_angles("azimuth", azimuth)
     _check_tilt(tilt)
     tilt, azimuth = np.broadcast_arrays(tilt, azimuth)
-    normal = _mirror_normal(tilt, azimuth)
+    normal = mirror_normal(tilt, azimuth)
     along = np.einsum("...j,ij->...i", normal, _U)  # A_i
     n_z = normal[..., 2:3]
     delta = np.arctan2(along, n_z)
@@ -301,7 +311,7 @@ def pointing_with_stuck_motor(
     -------
     StuckMotorSolution
     """
-    index = _check_arm(stuck_motor, "stuck_motor")
+    index = _arm_index(stuck_motor, "stuck_motor")
     theta_k = float(stuck_angle)
     if not np.isfinite(theta_k):
         raise ValueError(f"stuck_angle must be finite, got {stuck_angle!r}")
@@ -309,7 +319,7 @@ def pointing_with_stuck_motor(
     azimuth = _as_angles("azimuth", azimuth)
     _check_tilt(tilt)
     tilt, azimuth = np.broadcast_arrays(tilt, azimuth)
-    normal = _mirror_normal(tilt, azimuth)
+    normal = mirror_normal(tilt, azimuth)
     mid_k = (geometry.r - geometry.l * np.cos(theta_k)) * _U[index] + (
         geometry.l * np.sin(theta_k)
     ) * _Z
@@ -317,7 +327,7 @@ def pointing_with_stuck_motor(
     # n.M_k = c = p n_z: linear in p, one plunge per direction.
     offset = normal @ mid_k
     plunge = offset / n_z
-    delta, sine = _arm_sine(geometry, normal, offset)
+    delta, sine = arm_sine(geometry, normal, offset)
     with np.errstate(invalid="ignore"):
         reach_failure = ~(np.abs(sine) <= 1.0)
         if min_reach_margin > 0.0:
@@ -388,12 +398,23 @@ def _boundary(mask: NDArray[np.bool_]) -> NDArray[np.bool_]:
     return mask & ~(up & down & left & right)
 
 
-def _azimuth_extent(
+def azimuth_extent(
     azimuth: NDArray[np.float64], cell: float
 ) -> tuple[float, float] | None:
     """Smallest arc ``[start, end]`` (start may exceed end across +-pi) covering angles.
 
-    ``(-pi, pi)`` when no gap wider than two grid cells ``cell`` is left.
+    Parameters
+    ----------
+    azimuth : ndarray, shape (n,)
+        Azimuths (rad), any range.
+    cell : float
+        Azimuth spacing of the grid the angles come from (rad).
+
+    Returns
+    -------
+    (start, end) or None
+        The arc from ``start`` counter-clockwise to ``end``, both in [-pi, pi); ``(-pi,
+        pi)`` when no gap wider than two grid cells ``cell`` is left; None for no angles.
     """
     if azimuth.size == 0:
         return None
@@ -444,7 +465,7 @@ def reduced_workspace(
     fraction = float(np.sum(grid.solid_angle[mask]) / _HEMISPHERE)
     extents = {
         "tilt_range": _range(tilt[mask]),
-        "azimuth_range": _azimuth_extent(azimuth[mask], 2.0 * np.pi / grid.azimuth.size),
+        "azimuth_range": azimuth_extent(azimuth[mask], 2.0 * np.pi / grid.azimuth.size),
         "plunge_range": _range(solved.plunge[mask]),
     }
     return ReducedWorkspace(
@@ -614,14 +635,14 @@ def phi_intervals(
         Disjoint, sorted intervals within ``(-pi, pi)``; empty when nothing is feasible
         (including the degenerate cases where phi is undefined).
     """
-    index = _check_arm(arm)
+    index = _arm_index(arm)
     theta = float(theta)
     plunge = float(plunge)
     if not (np.isfinite(theta) and np.isfinite(plunge)):
         raise ValueError(f"theta and plunge must be finite, got {theta!r}, {plunge!r}")
     if not limits.plunge_lower <= plunge <= limits.plunge_upper:
         return []
-    circle = _circle(geometry, index, np.asarray(theta), np.asarray(plunge))
+    circle = arm_circle(geometry, index, np.asarray(theta), np.asarray(plunge))
     if int(circle.degeneracy) != 0:
         return []
     hinge = geometry.r * _U[index]
@@ -726,7 +747,7 @@ def tpp_feasible_region(
     -------
     TppRegion
     """
-    index = _check_arm(arm)
+    index = _arm_index(arm)
     for name, value in (("plunge_samples", plunge_samples), ("phi_samples", phi_samples)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
@@ -738,7 +759,7 @@ def tpp_feasible_region(
     configurations = base_angles_from_tpp(geometry, tpp, index + 1, limits)
     feasible = configurations.valid[..., 0]
     pointing = np.where(feasible[..., None], configurations.pointing, np.nan)
-    normal = _mirror_normal(pointing[..., 0], pointing[..., 1])
+    normal = mirror_normal(pointing[..., 0], pointing[..., 1])
     center = 2.0 * (pointing[..., 2] * normal[..., 2])[..., None] * normal
     intervals = [phi_intervals(geometry, limits, theta, float(p), index + 1) for p in plunge]
     return TppRegion(

@@ -26,7 +26,7 @@ from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker
 
 from canfield_ros.kinematics import direction_from_tilt_azimuth
-from canfield_ros.workspace import NominalWorkspace, ReducedWorkspace, _azimuth_extent
+from canfield_ros.workspace import NominalWorkspace, ReducedWorkspace, azimuth_extent
 
 __all__ = [
     "CLOUD_FIELDS",
@@ -107,8 +107,8 @@ def workspace_summary(workspace: ReducedWorkspace | NominalWorkspace
     plunge = _range(np.concatenate([workspace.plunge_lower[mask], workspace.plunge_upper[mask]]))
     return {"reachable_fraction": workspace.reachable_fraction,
             "tilt_range": _range(tilt[mask]),
-            "azimuth_range": _azimuth_extent(azimuth[mask],
-                                             2.0 * np.pi / workspace.grid.azimuth.size),
+            "azimuth_range": azimuth_extent(azimuth[mask],
+                                            2.0 * np.pi / workspace.grid.azimuth.size),
             "plunge_range": plunge}
 
 

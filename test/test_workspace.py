@@ -126,3 +126,40 @@ def test_workspace_bad_input():
         ws.direction_grid(0, 10)
     with pytest.raises(ValueError, match="tilt"):
         ws.plunge_interval(GEOMETRY, LIMITS, -0.1, 0.0)
+
+
+def test_azimuth_extent_is_the_smallest_covering_arc():
+    cell = 2.0 * np.pi / 360
+    assert ws.azimuth_extent(np.array([]), cell) is None
+    start, end = ws.azimuth_extent(np.array([3.0, -3.0, 3.1]), cell)  # across +-pi
+    assert start == pytest.approx(3.0) and end == pytest.approx(-3.0)
+    start, end = ws.azimuth_extent(np.array([0.1, 0.5, 0.3]), cell)
+    assert (start, end) == (pytest.approx(0.1), pytest.approx(0.5))
+    full = np.linspace(-np.pi, np.pi, 360, endpoint=False)
+    assert ws.azimuth_extent(full, cell) == (-np.pi, np.pi)
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.floats(0.0, 2.5), st.floats(-np.pi, np.pi), st.integers(1, 3), st.floats(0.4, 2.8))
+def test_public_kinematics_helpers_agree_with_the_mechanism(tilt, azimuth, arm, theta):
+    """mirror_normal bisects a and z; arm_sine's angle puts M_i on the mirror plane;
+    arm_circle's points lie at l from M_k and at d from C."""
+    geometry = kin.Geometry(b=0.08, l=0.12)
+    normal = kin.mirror_normal(np.array(tilt), np.array(azimuth))
+    bisector = kin.direction_from_tilt_azimuth(tilt, azimuth) + np.array([0.0, 0.0, 1.0])
+    assert np.allclose(normal, bisector / np.linalg.norm(bisector), atol=1e-12)
+    offset = np.array(0.5 * 0.07 * normal[2])  # plane through plunge n / 2, plunge 0.07
+    delta, sine = kin.arm_sine(geometry, normal, offset)
+    for i in np.flatnonzero(np.abs(sine) <= 1.0):
+        angle = delta[i] + np.arcsin(sine[i])
+        mid = kin.midpoints(geometry, np.full(3, angle))[i]
+        assert normal @ mid == pytest.approx(float(offset), abs=1e-12)
+    plunge = np.array(0.07)
+    circle = kin.arm_circle(geometry, arm - 1, np.array(theta), plunge)
+    mid = kin.midpoints(geometry, np.full(3, theta))[arm - 1]
+    for phi in (0.0, 1.0, 4.0):
+        point = circle.center + circle.radius * (np.cos(phi) * circle.e1 + np.sin(phi) * circle.e2)
+        if circle.degeneracy == 0:
+            assert np.linalg.norm(point - mid) == pytest.approx(geometry.l, abs=1e-9)
+            assert np.linalg.norm(point - [0, 0, plunge]) == pytest.approx(
+                math.hypot(float(plunge), geometry.r), abs=1e-9)
