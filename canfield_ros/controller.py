@@ -59,13 +59,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from numpy.typing import NDArray
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    ParameterType,
-    SetParametersResult,
-)
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -74,7 +68,8 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from canfield_ros.runner import run_node
-from canfield_ros.parameters import GEOMETRY_PARAMETERS
+from canfield_ros.parameters import GEOMETRY_PARAMETERS, parameter_descriptor
+from canfield_ros.validation import show
 from canfield_ros.qos import (
     COMMAND_QOS,
     FEEDBACK_QOS,
@@ -119,6 +114,7 @@ __all__ = [
     "DEFAULT_PARAMETERS",
     "DRIVE_ENABLE_GRACE",
     "ControllerNode",
+    "settings_from_parameters",
     "main",
 ]
 
@@ -151,73 +147,73 @@ DEFAULT_PARAMETERS: dict[str, Any] = {
 }
 
 
-def _float_range(low: float, high: float) -> list[FloatingPointRange]:
-    return [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
-
-
-def _descriptor(description: str, kind: int, *, low: float | None = None, high: float | None = None,
-                read_only: bool = False, constraints: str = "") -> ParameterDescriptor:
-    descriptor = ParameterDescriptor(
-        description=description, type=kind, read_only=read_only, additional_constraints=constraints,
-    )
-    if kind == ParameterType.PARAMETER_DOUBLE and low is not None and high is not None:
-        descriptor.floating_point_range = _float_range(low, high)
-    if kind == ParameterType.PARAMETER_INTEGER and low is not None and high is not None:
-        descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
-    return descriptor
-
-
-_D = ParameterType.PARAMETER_DOUBLE
-_DA = ParameterType.PARAMETER_DOUBLE_ARRAY
 _DESCRIPTORS: dict[str, ParameterDescriptor] = {
-    "geometry.b": _descriptor("distance between two hinges of the same plate [m]", _D, low=1e-4, high=10.0, read_only=True),
-    "geometry.l": _descriptor("length of each of the two links of an arm [m]", _D, low=1e-4, high=10.0, read_only=True),
-    "motor_limits.lower": _descriptor(
-        "base-angle lower limit per motor theta1..3 [rad]", _DA,
+    "geometry.b": parameter_descriptor(
+        "distance between two hinges of the same plate [m]",
+        float_range=(1e-4, 10.0),
+        read_only=True),
+    "geometry.l": parameter_descriptor(
+        "length of each of the two links of an arm [m]",
+        float_range=(1e-4, 10.0),
+        read_only=True),
+    "motor_limits.lower": parameter_descriptor(
+        "base-angle lower limit per motor theta1..3 [rad]",
         constraints="3 values, 0 <= lower < upper <= 2*pi"),
-    "motor_limits.upper": _descriptor(
-        "base-angle upper limit per motor theta1..3 [rad]", _DA,
+    "motor_limits.upper": parameter_descriptor(
+        "base-angle upper limit per motor theta1..3 [rad]",
         constraints="3 values, 0 <= lower < upper <= 2*pi"),
-    "plunge_limits.lower": _descriptor("lowest plunge p [m]", _D, low=1e-6, high=10.0,
-                                       constraints="0 < lower < upper <= geometry.l"),
-    "plunge_limits.upper": _descriptor("highest plunge p [m]", _D, low=1e-6, high=10.0,
-                                       constraints="0 < lower < upper <= geometry.l"),
-    "max_tilt": _descriptor("largest tilt accepted [rad]", _D, low=0.01, high=3.1),
-    "min_reach_margin": _descriptor(
-        "smallest per-arm reach margin (distance from full reach) accepted along a motion [rad]", _D,
-        low=0.0, high=1.5),
-    "max_condition_number": _descriptor(
-        "largest condition number of the pointing Jacobian accepted along a motion", _D, low=1.0, high=1e6),
-    "max_velocity": _descriptor(
+    "plunge_limits.lower": parameter_descriptor(
+        "lowest plunge p [m]",
+        float_range=(1e-6, 10.0),
+        constraints="0 < lower < upper <= geometry.l"),
+    "plunge_limits.upper": parameter_descriptor(
+        "highest plunge p [m]",
+        float_range=(1e-6, 10.0),
+        constraints="0 < lower < upper <= geometry.l"),
+    "max_tilt": parameter_descriptor("largest tilt accepted [rad]", float_range=(0.01, 3.1)),
+    "min_reach_margin": parameter_descriptor(
+        "smallest per-arm reach margin (distance from full reach) accepted along a motion [rad]",
+        float_range=(0.0, 1.5)),
+    "max_condition_number": parameter_descriptor(
+        "largest condition number of the pointing Jacobian accepted along a motion",
+        float_range=(1.0, 1e6)),
+    "max_velocity": parameter_descriptor(
         "per-motor velocity limit theta1..3 [rad/s]; at most the CAN bridge's max_velocity "
-        "(it refuses faster trajectory points)", _DA,
+        "(it refuses faster trajectory points)",
         constraints=f"3 values in (0, {MAX_JOINT_VELOCITY:g}]; the longest motion within "
                     f"MAX_PLAN_POINTS = {MAX_PLAN_POINTS} points of trajectory_point_period"),
-    "max_acceleration": _descriptor(
-        "per-motor acceleration limit theta1..3 [rad/s^2]", _DA,
+    "max_acceleration": parameter_descriptor(
+        "per-motor acceleration limit theta1..3 [rad/s^2]",
         constraints=f"3 values in (0, {MAX_JOINT_ACCELERATION:g}]; the longest motion within "
                     f"MAX_PLAN_POINTS = {MAX_PLAN_POINTS} points"),
-    "max_slew_rate": _descriptor("largest angular speed of the pointing direction [rad/s]", _D,
-                                 low=1e-3, high=100.0),
-    "reference_arm": _descriptor("reference arm k of the (theta, p, phi) scheme", ParameterType.PARAMETER_INTEGER,
-                                 low=1, high=3),
-    "base_frame_id": _descriptor("frame id of the base frame (commands, pose, markers)",
-                                 ParameterType.PARAMETER_STRING, constraints="non-empty"),
-    "home_pointing": _descriptor("pose of the home service: [tilt rad, azimuth rad, plunge m]", _DA,
-                                 constraints="3 values, reachable"),
-    "trajectory_point_period": _descriptor("time between published trajectory points [s]", _D,
-                                           low=0.001, high=0.5),
-    "joint_state_timeout": _descriptor("commands are refused when joint_states is older than this [s]", _D,
-                                       low=0.01, high=60.0),
-    "max_tracking_error": _descriptor(
-        "above this |setpoint - measured| [rad] a new motion starts from the measured position", _D,
-        low=1e-4, high=6.3),
-    "state_rate": _descriptor("largest rate of state/pose, state/pointing, state/tpp [Hz]", _D,
-                              low=0.1, high=1000.0),
-    "marker_rate": _descriptor("rate of the RViz markers [Hz], 0 = off", _D, low=0.0, high=100.0),
-    "stuck_angle_tolerance": _descriptor(
-        "degraded mode: largest difference between a commanded and the stuck angle [rad]", _D,
-        low=0.0, high=1.0),
+    "max_slew_rate": parameter_descriptor(
+        "largest angular speed of the pointing direction [rad/s]",
+        float_range=(1e-3, 100.0)),
+    "reference_arm": parameter_descriptor(
+        "reference arm k of the (theta, p, phi) scheme",
+        integer_range=(1, 3)),
+    "base_frame_id": parameter_descriptor(
+        "frame id of the base frame (commands, pose, markers)",
+        constraints="non-empty"),
+    "home_pointing": parameter_descriptor(
+        "pose of the home service: [tilt rad, azimuth rad, plunge m]",
+        constraints="3 values, reachable"),
+    "trajectory_point_period": parameter_descriptor(
+        "time between published trajectory points [s]",
+        float_range=(0.001, 0.5)),
+    "joint_state_timeout": parameter_descriptor(
+        "commands are refused when joint_states is older than this [s]",
+        float_range=(0.01, 60.0)),
+    "max_tracking_error": parameter_descriptor(
+        "above this |setpoint - measured| [rad] a new motion starts from the measured position",
+        float_range=(1e-4, 6.3)),
+    "state_rate": parameter_descriptor(
+        "largest rate of state/pose, state/pointing, state/tpp [Hz]",
+        float_range=(0.1, 1000.0)),
+    "marker_rate": parameter_descriptor("rate of the RViz markers [Hz], 0 = off", float_range=(0.0, 100.0)),
+    "stuck_angle_tolerance": parameter_descriptor(
+        "degraded mode: largest difference between a commanded and the stuck angle [rad]",
+        float_range=(0.0, 1.0)),
 }
 
 
@@ -249,16 +245,31 @@ def _settings_from(values: dict[str, Any]) -> PlannerSettings:
     )
 
 
-def _check_parameters(values: dict[str, Any]) -> PlannerSettings:
-    """Every cross-parameter rule; returns the planner settings or raises ValueError."""
+def settings_from_parameters(values: dict[str, Any]) -> PlannerSettings:
+    """Check the controller's parameter values against each other: the planner settings.
+
+    Parameters
+    ----------
+    values : dict
+        Every parameter of :data:`DEFAULT_PARAMETERS`, by name.
+
+    Returns
+    -------
+    PlannerSettings
+
+    Raises
+    ------
+    ValueError
+        Naming the first value that breaks a rule (e.g. an unreachable ``home_pointing``).
+    """
     settings = _settings_from(values)
     if not str(values["base_frame_id"]).strip():
         raise ValueError("base_frame_id must be non-empty")
     home = np.asarray(values["home_pointing"], dtype=float)
     if home.shape != (3,) or not np.all(np.isfinite(home)):
-        raise ValueError(f"home_pointing must be 3 finite numbers [tilt, azimuth, plunge], got {values['home_pointing']!r}")
+        raise ValueError(f"home_pointing must be 3 finite numbers [tilt, azimuth, plunge], got {show(values['home_pointing'])}")
     if not 0.0 <= home[0] <= settings.max_tilt:
-        raise ValueError(f"home_pointing tilt {home[0]!r} rad must lie in [0, max_tilt={settings.max_tilt!r}]")
+        raise ValueError(f"home_pointing tilt {float(home[0])!r} rad must lie in [0, max_tilt={settings.max_tilt!r}]")
     ik = base_angles_from_pointing(settings.geometry, home, limits=settings.limits)
     if not bool(ik.reachable):
         raise ValueError(f"home_pointing {home.tolist()!r} is unreachable: {ik.reason()}")
@@ -287,7 +298,7 @@ class ControllerNode(Node):
         for name, default in DEFAULT_PARAMETERS.items():
             self.declare_parameter(name, default, _DESCRIPTORS[name])
         self._values = {name: self.get_parameter(name).value for name in DEFAULT_PARAMETERS}
-        self._planner = MotionPlanner(_check_parameters(self._values))
+        self._planner = MotionPlanner(settings_from_parameters(self._values))
         self._pending_settings: PlannerSettings | None = None
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -366,7 +377,7 @@ class ControllerNode(Node):
             if parameter.name in values:
                 values[parameter.name] = parameter.value
         try:
-            self._pending_settings = _check_parameters(values)
+            self._pending_settings = settings_from_parameters(values)
         except (ValueError, TypeError) as error:
             self._pending_settings = None
             return SetParametersResult(successful=False, reason=str(error))

@@ -43,8 +43,7 @@ from typing import Any
 
 import can
 from canopen import objectdictionary as cod
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -53,6 +52,7 @@ from std_srvs.srv import Trigger
 from canfield_ros import canopen_protocol as cp
 from canfield_ros import drive_description as dd
 from canfield_ros.runner import run_node
+from canfield_ros.parameters import parameter_descriptor
 from canfield_ros.qos import FEEDBACK_QOS
 from canfield_ros.can_bus import FrameDispatcher, open_bus
 from canfield_ros.canopen_protocol import Cia402State, MotorUnits, NmtState
@@ -537,14 +537,9 @@ _FAULT_NONE, _FAULT_REPORTED, _FAULT_SILENT = 0, 1, 2
 def _descriptor(description: str, *, read_only: bool = True,
                 integer_range: tuple[int, int] | None = None,
                 float_range: tuple[float, float] | None = None) -> ParameterDescriptor:
-    descriptor = ParameterDescriptor(description=description, read_only=read_only)
-    if integer_range is not None:
-        descriptor.integer_range = [IntegerRange(from_value=integer_range[0],
-                                                 to_value=integer_range[1], step=1)]
-    if float_range is not None:
-        descriptor.floating_point_range = [FloatingPointRange(
-            from_value=float_range[0], to_value=float_range[1], step=0.0)]
-    return descriptor
+    """:func:`parameter_descriptor`, read-only unless told (most simulator parameters)."""
+    return parameter_descriptor(description, read_only=read_only,
+                                integer_range=integer_range, float_range=float_range)
 
 
 class DriveSimulatorNode(Node):

@@ -9,6 +9,7 @@ are shortened, so a message never holds a whole payload.
 """
 from __future__ import annotations
 
+import array
 import math
 import operator
 from typing import Any
@@ -59,7 +60,7 @@ def show(value: Any) -> str:
         if value.ndim > 1:
             return f"array of shape {value.shape} [{shown}{more}]"
         return f"[{shown}{more}]"
-    if isinstance(value, (list, tuple)):
+    if isinstance(value, (list, tuple, array.array)):
         shown = ", ".join(show(item) for item in value[:MAX_SHOWN_ITEMS])
         more = ", ..." if len(value) > MAX_SHOWN_ITEMS else ""
         return f"[{shown}{more}]"

@@ -477,7 +477,7 @@ class Soak:
         from rclpy.context import Context
         from rclpy.signals import SignalHandlerOptions
 
-        from canfield_ros.controller import DEFAULT_PARAMETERS, _check_parameters
+        from canfield_ros.controller import DEFAULT_PARAMETERS, settings_from_parameters
         from canfield_ros.motion_planner import MotionPlanner
 
         self.args = args
@@ -496,7 +496,7 @@ class Soak:
         # The controller's planner, a little stricter than the controller (a target it
         # refuses is never the target's fault): margins 0.06 rad, condition number 18.
         values = dict(DEFAULT_PARAMETERS, min_reach_margin=0.06, max_condition_number=18.0)
-        self.planner = MotionPlanner(_check_parameters(values))
+        self.planner = MotionPlanner(settings_from_parameters(values))
         self._set_params = None
         self._saved_stuck = 0
         self.deadline = time.monotonic() + 60.0 * args.max_minutes

@@ -1,4 +1,5 @@
 """Tests of canfield_ros.validation: what passes, what is refused, and how it is shown."""
+import array
 import math
 
 import numpy as np
@@ -13,6 +14,7 @@ from canfield_ros import validation as v
     (np.bool_(True), 'True'),
     (np.array([1.0, np.nan]), '[1.0, nan]'),
     ([np.float32(0.5), 2], '[0.5, 2]'),
+    (array.array('d', [1.0, 2.5]), '[1.0, 2.5]'),
     ('x', "'x'"),
     (object(), 'a object'),
 ])
