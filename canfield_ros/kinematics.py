@@ -66,6 +66,11 @@ __all__ = [
     "tpp_from_pointing",
     "reach_margin",
     "singularity_measures",
+    "pointing_rows_unchecked",
+    "knee_out_base_angles_unchecked",
+    "singularity_measures_unchecked",
+    "inspect_base_angles_scalar",
+    "knee_out_base_angles_from_tpp_scalar",
     "pointing_jacobian",
     "condition_number",
     "constant_plunge_path",
@@ -559,12 +564,26 @@ def pointing_from_base_angles(geometry: Geometry, base_angles: ArrayLike) -> NDA
     if single is not None:
         return _pointing_scalar(geometry, single)
     theta = _as_poses("base_angles", base_angles)
-    return _pointing_rows(geometry, theta)
+    return pointing_rows_unchecked(geometry, theta)
 
 
-def _pointing_rows(geometry: Geometry, theta: NDArray[np.float64]) -> NDArray[np.float64]:
-    """:func:`pointing_from_base_angles` of finite ``theta`` (..., 3), not validated.
+def pointing_rows_unchecked(geometry: Geometry, theta: NDArray[np.float64]) -> NDArray[np.float64]:
+    """:func:`pointing_from_base_angles` of a finite float array, not validated.
 
+    Parameters
+    ----------
+    geometry : Geometry
+    theta : ndarray, shape (..., 3)
+        Base angles, rad; finite floats (not checked: the caller validated them).
+
+    Returns
+    -------
+    ndarray, shape (..., 3)
+        ``(tilt, azimuth, plunge)`` (rad, rad, geometry's length unit); ``nan`` rows where
+        no pose exists.
+
+    Notes
+    -----
     The same closed form as :func:`_forward`, written per component: on small stacks
     numpy's per-call overhead (``np.cross``, ``einsum``, ``norm``) costs far more than the
     arithmetic, and the planner calls this for every inspection.
@@ -782,16 +801,30 @@ def _pointing_scalar(geometry: Geometry, theta: tuple[float, float, float]) -> N
     return np.array([tilt, math.atan2(ny, nx), plunge])
 
 
-def _inspection_scalar(
-    geometry: Geometry, theta: tuple[float, float, float]
+def inspect_base_angles_scalar(
+    geometry: Geometry, theta: Sequence[float]
 ) -> tuple[tuple[float, float, float], tuple[float, float, float], list[list[float]]] | None:
     """Pose, per-arm reach margins and the matrix whose condition number is the pointing
     Jacobian's, for one set of base angles, in plain floats.
 
-    The arithmetic of :func:`pointing_from_base_angles` and :func:`_singularity_measures`
-    for a single pose (the planner inspects a few poses at a time, where numpy's per-call
-    overhead dominates). None when the pose does not exist or is at a singularity of the
-    formulas (then the array code decides).
+    The arithmetic of :func:`pointing_from_base_angles` and
+    :func:`singularity_measures_unchecked` for a single pose (the planner inspects a few
+    poses at a time, where numpy's per-call overhead dominates).
+
+    Parameters
+    ----------
+    geometry : Geometry
+    theta : sequence of 3 float
+        Base angles, rad; finite (not checked).
+
+    Returns
+    -------
+    tuple or None
+        ``((tilt, azimuth, plunge), (margin_1, margin_2, margin_3), matrix)``: the pose
+        (rad, rad, length), the reach margins (rad, see :func:`reach_margin`) and a 3x3
+        nested list whose condition number (ratio of its extreme singular values) is
+        :func:`condition_number`'s. None when the pose does not exist or is at a
+        singularity of the formulas (then the array functions decide).
     """
     r, l = geometry.r, geometry.l
     cos_t = [math.cos(t) for t in theta]
@@ -810,7 +843,7 @@ def _inspection_scalar(
     plunge = (nx * x0 + ny * y0 + nz * z0) / nz
     tilt = 2.0 * math.atan2(math.hypot(nx, ny), nz)
     azimuth = math.atan2(ny, nx)
-    # The singularity measures of that pose (see _singularity_measures).
+    # The singularity measures of that pose (see singularity_measures_unchecked).
     half = 0.5 * tilt
     sin_half, n_z = math.sin(half), math.cos(half)
     cos_az, sin_az = math.cos(azimuth), math.sin(azimuth)
@@ -906,15 +939,29 @@ def _inverse_scalar(
     )
 
 
-def _knee_out_rows(
+def knee_out_base_angles_unchecked(
     geometry: Geometry, pose: NDArray[np.float64], limits: Limits
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-    """Knee-out base angles and reachability of valid poses (N, 3), not validated.
+    """Knee-out base angles and reachability of valid poses, not validated.
 
     Equal to ``base_angles_from_pointing(geometry, pose, KNEE_OUT, limits)``'s
-    ``base_angles`` and ``reachable`` (``nan`` rows where unreachable) without the failure
-    codes, margins and the knee-in root: the planner solves every path sample with this
-    and asks the full function only to explain a failure.
+    ``base_angles`` and ``reachable`` without the failure codes, margins and the knee-in
+    root: the planner solves every path sample with this and asks the full function only
+    to explain a failure.
+
+    Parameters
+    ----------
+    geometry : Geometry
+    pose : ndarray, shape (N, 3)
+        ``(tilt, azimuth, plunge)``, finite, tilt in ``[0, pi]`` (not checked).
+    limits : Limits
+
+    Returns
+    -------
+    base_angles : ndarray, shape (N, 3)
+        rad; ``nan`` rows where unreachable.
+    reachable : ndarray of bool, shape (N,)
+        Every arm reaches the pose within the motor and plunge limits.
     """
     tilt, plunge = pose[:, 0], pose[:, 2]
     half = 0.5 * tilt
@@ -1322,18 +1369,33 @@ def base_angles_from_tpp(
     )
 
 
-def _tpp_knee_out_scalar(
-    geometry: Geometry, tpp: tuple[float, float, float], arm_index: int, limits: Limits
+def knee_out_base_angles_from_tpp_scalar(
+    geometry: Geometry, tpp: Sequence[float], arm: int, limits: Limits
 ) -> tuple[float, float, float] | None:
-    """Base angles of configuration 0 (both other arms knee-out) of one finite
-    ``(theta, p, phi)`` when it is valid within ``limits``, else None.
+    """Base angles of configuration 0 (both other arms knee-out) of one ``(theta, p, phi)``.
 
     The arithmetic of :func:`base_angles_from_tpp` for a single command in plain floats
     (numpy's functions on scalars for the transcendental ones, so the result is the same
-    to the last bit in practice); None also for anything but the regular case (a
-    degeneracy, an unreachable arm, a limit), where the caller asks the full function for
-    the reason.
+    to the last bit in practice).
+
+    Parameters
+    ----------
+    geometry : Geometry
+    tpp : sequence of 3 float
+        ``(theta, p, phi)`` relative to ``arm`` (rad, length, rad), finite (not checked).
+    arm : int
+        Reference arm, 1..3 (not checked).
+    limits : Limits
+
+    Returns
+    -------
+    tuple of 3 float or None
+        ``base_angles_from_tpp(geometry, tpp, arm, limits).base_angles[0]`` (rad) when
+        configuration 0 is valid within ``limits``; None for anything but the regular case
+        (a degeneracy, an unreachable arm, a limit), where the caller asks
+        :func:`base_angles_from_tpp` for the reason.
     """
+    arm_index = arm - 1
     theta_k, plunge, phi = tpp
     if not abs(phi) < math.pi:
         return None
@@ -1470,15 +1532,35 @@ def singularity_measures(
     shape = theta.shape[:-1]
     theta = theta.reshape(-1, ARM_COUNT)
     pose = pose.reshape(-1, ARM_COUNT)
-    margin, cond = _singularity_measures(geometry, theta, pose)
+    margin, cond = singularity_measures_unchecked(geometry, theta, pose)
     return margin.reshape(shape + (ARM_COUNT,)), cond.reshape(shape)
 
 
-def _singularity_measures(
+def singularity_measures_unchecked(
     geometry: Geometry, theta: NDArray[np.float64], pose: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """:func:`singularity_measures` on (N, 3) arrays; ``nan`` where ``pose`` is ``nan``.
+    """:func:`singularity_measures` of validated float arrays, not validated again.
 
+    Parameters
+    ----------
+    geometry : Geometry
+    theta : ndarray, shape (N, 3)
+        Base angles, rad, finite (not checked).
+    pose : ndarray, shape (N, 3)
+        ``(tilt, azimuth, plunge)`` of the same rows (:func:`pointing_rows_unchecked`);
+        ``nan`` rows where no pose exists.
+
+    Returns
+    -------
+    margin : ndarray, shape (N, 3)
+        Reach margin per arm, rad (see :func:`reach_margin`); ``nan`` rows where ``pose``
+        is ``nan``.
+    cond : ndarray, shape (N,)
+        Condition number of the pointing Jacobian (see :func:`condition_number`);
+        ``inf`` at a singularity, ``nan`` where ``pose`` is ``nan``.
+
+    Notes
+    -----
     Written per component (no ``stack``/``eye``/``matmul``/``concatenate``), and the
     ``where`` guards for the rare cases (tilt near 0, a singular row, no pose) are applied
     only when one occurs: the planner calls this on a few to a few tens of rows per

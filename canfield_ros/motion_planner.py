@@ -14,15 +14,17 @@ decides lives here, so it can be tested without ROS:
   angles. Pointing and direction commands move along the great circle between the current
   and the commanded direction, with the plunge interpolated linearly (constant when the
   plunge does not change: the paper's "move while holding p fixed"); every sample is
-  solved in closed form by :mod:`canfield_ros.kinematics`.
+  solved in closed form by :mod:`canfield_ros.kinematics`. A path is a
+  :class:`~canfield_ros.planning_paths.JointPath`.
 * **Timing.** One trapezoidal time law ``s(t)`` for the path parameter ``s`` in ``[0, 1]``
   drives all three motors, so they start and finish together. Its peak rate and
   acceleration are the largest that keep every motor within its velocity and acceleration
   limits (including the path's curvature term) and the pointing direction within the
-  slew-rate limit.
+  slew-rate limit (:class:`~canfield_ros.time_law.TrapezoidTimeLaw`).
 * **Replacement.** A new command starts from the current setpoint ``(q0, v0)``. When the
   joint is moving, a per-motor braking motion from ``v0`` is superposed on the new path,
-  which starts where the brake would stop, so position and velocity are continuous. With
+  which starts where the brake (:class:`~canfield_ros.time_law.Brake`) would stop, so
+  position and velocity are continuous. With
   half of each limit given to the brake and half to the path the sum provably stays within
   the limits; a full-budget blend is tried first and kept only if it stays within them, and
   a brake-then-go sequence is the last resort.
@@ -39,7 +41,6 @@ Conventions (frames, angles, branches, arm numbers 1..3) follow
 from __future__ import annotations
 
 import math
-from functools import cached_property
 from dataclasses import dataclass, field, replace
 from typing import Callable, Sequence
 
@@ -63,13 +64,15 @@ from canfield_ros.kinematics import (
 # The unvalidated array cores of the kinematics, for inputs the planner has already
 # checked: the public wrappers' validation costs more than the maths on small stacks.
 from canfield_ros.kinematics import (
-    _inspection_scalar,
-    _knee_out_rows,
-    _pointing_rows,
-    _singularity_measures,
-    _tpp_knee_out_scalar,
+    inspect_base_angles_scalar,
+    knee_out_base_angles_from_tpp_scalar,
+    knee_out_base_angles_unchecked,
+    pointing_rows_unchecked,
+    singularity_measures_unchecked,
 )
+from canfield_ros.planning_paths import JointPath, great_circle_poses, slerp, unit_vector
 from canfield_ros.setpoint_stream import MAX_TRAJECTORY_DURATION, MAX_TRAJECTORY_POINTS
+from canfield_ros.time_law import Brake, TrapezoidTimeLaw, trajectory_sample_times
 from canfield_ros.workspace import nearest_reachable_direction, pointing_with_stuck_motor
 
 __all__ = [
@@ -120,8 +123,6 @@ _DIFF_STEP = 1e-4
 _MOVING_SPEED = 1e-9
 # Relative tolerance of the final limit checks, for floating-point round-off only.
 _ROUND_OFF = 1e-9
-# Headroom kept by the time law of IK-solved paths, whose derivatives come from samples.
-_CURVED_PATH_HEADROOM = 0.97
 # A full-budget blend is kept only below these fractions of the limits (between two
 # trajectory points the sum of two motions may peak a little above the sampled values).
 _BLEND_ACCEPT = 0.995
@@ -378,277 +379,14 @@ class Plan:
     note: str = ""
 
 
-# --------------------------------------------------------------------------------------
-# Time law and braking
-# --------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class _TimeLaw:
-    """Trapezoidal ``s(t)`` from rest at 0 to rest at 1, starting at ``delay`` s."""
-
-    rate: float  # peak ds/dt, 1/s
-    acceleration: float  # |d^2 s/dt^2|, 1/s^2
-    delay: float = 0.0
-
-    # The derived quantities are read many times per plan: computed once per law
-    # (cached_property writes the instance dict, which a frozen dataclass allows).
-    @cached_property
-    def ramp(self) -> float:
-        return self.rate / self.acceleration if self.acceleration > 0.0 else 0.0
-
-    @cached_property
-    def cruise(self) -> float:
-        return max(0.0, 1.0 / self.rate - self.ramp) if self.rate > 0.0 else 0.0
-
-    @cached_property
-    def duration(self) -> float:
-        return 2.0 * self.ramp + self.cruise
-
-    @property
-    def knots(self) -> list[float]:
-        """Times (s, from 0) where the acceleration of s switches."""
-        ramp, cruise = self.ramp, self.cruise
-        return [self.delay, self.delay + ramp, self.delay + ramp + cruise, self.delay + self.duration]
-
-    @staticmethod
-    def fastest(rate: float, acceleration: float, delay: float = 0.0) -> "_TimeLaw":
-        """The law with these caps; a triangle when the cruise rate is never reached."""
-        if not (rate > 0.0 and acceleration > 0.0 and math.isfinite(acceleration)):
-            return _TimeLaw(0.0, 0.0, delay)
-        # The peak rate of a law over s in [0, 1] is at most sqrt(acceleration) (the
-        # triangle): clamp first, so that a huge rate cap cannot overflow rate/acceleration
-        # products into a "law" that does not move.
-        rate = min(rate, math.sqrt(acceleration))
-        return _TimeLaw(rate, acceleration, delay)
-
-    def evaluate(self, t: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
-        """``s, ds/dt, d^2s/dt^2`` at times ``t`` (s, from 0)."""
-        if self.rate <= 0.0:
-            ones = np.ones_like(t)
-            return ones, np.zeros_like(t), np.zeros_like(t)
-        # In plain floats per time: a trajectory has some tens of points, where the two
-        # dozen numpy calls of a vectorised version cost more. Each branch is the
-        # arithmetic of the phase it stands for (before the delay: at rest at 0; from
-        # ``duration`` on: at rest at 1; ``tau**2`` as numpy squares, ``tau * tau``).
-        a, v, ramp, duration, delay = self.acceleration, self.rate, self.ramp, self.duration, self.delay
-        decel_start = ramp + self.cruise
-        half_a = 0.5 * a
-        cruise_base = 0.5 * a * ramp**2
-        s, rate, accel = [], [], []
-        for time in t.tolist():
-            tau = time - delay
-            if tau < 0.0:  # t < delay exactly: the difference keeps the sign
-                s.append(0.0), rate.append(0.0), accel.append(0.0)
-            elif tau >= duration:
-                s.append(1.0), rate.append(0.0), accel.append(0.0)
-            elif tau < ramp:
-                s.append(half_a * (tau * tau)), rate.append(a * tau), accel.append(a)
-            elif tau > decel_start:
-                back = duration - tau
-                s.append(1.0 - half_a * (back * back)), rate.append(a * back), accel.append(-a)
-            else:
-                s.append(cruise_base + v * (tau - ramp)), rate.append(v), accel.append(0.0)
-        return np.array(s), np.array(rate), np.array(accel)
-
-
-@dataclass(frozen=True)
-class _Brake:
-    """Each motor decelerates from ``velocity`` to rest at its own ``deceleration``."""
-
-    velocity: NDArray[np.float64]  # (3,) rad/s at t = 0
-    deceleration: NDArray[np.float64]  # (3,) rad/s^2, > 0
-
-    @cached_property
-    def stop_times(self) -> NDArray[np.float64]:
-        """Time to rest per motor, s (computed once: read several times per plan)."""
-        return np.abs(self.velocity) / self.deceleration
-
-    @cached_property
-    def stop_time_list(self) -> list[float]:
-        """:attr:`stop_times` as plain floats."""
-        return self.stop_times.tolist()
-
-    @property
-    def travel(self) -> NDArray[np.float64]:
-        """Distance to rest per motor (signed), rad."""
-        return self.velocity * self.stop_times * 0.5
-
-    def evaluate(self, t: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
-        """Offset from the start, rate and acceleration at times ``t``, each (N, 3)."""
-        stop = self.stop_times
-        tau = np.minimum(t[:, None], stop)
-        signed = np.sign(self.velocity) * self.deceleration
-        offset = self.velocity * tau - 0.5 * signed * tau**2
-        moving = t[:, None] < stop
-        rate = np.where(moving, self.velocity - signed * tau, 0.0)
-        accel = np.where(moving, -signed, 0.0)
-        return offset, rate, accel
-
-
-# --------------------------------------------------------------------------------------
-# Paths
-# --------------------------------------------------------------------------------------
-
-
-@dataclass
-class _Path:
-    """A validated geometric path ``q(s)``, ``s`` in ``[0, 1]``.
-
-    Attributes
-    ----------
-    grid_s : ndarray, shape (K,)
-        Validation samples of the path parameter.
-    grid_q : ndarray, shape (K, 3)
-        Base angles there; ``grid_q[0]`` is the start, ``grid_q[-1]`` the target.
-    end_pose : ndarray, shape (3,)
-        ``(tilt, azimuth, plunge)`` of the target.
-    slew : float
-        Angle of the pointing direction per unit ``s``, rad (0 for base-angle paths).
-    linear : bool
-        ``q(s)`` is affine in ``s`` (base-angle paths): derivatives are exact.
-    solve : callable or None
-        ``s (N,) -> q (N, 3)`` exactly on the path (``nan`` rows where it leaves the
-        limits); None for linear paths.
-    reach_margin, condition_number : float
-        Smallest margin and largest condition number over the samples.
-    """
-
-    grid_s: NDArray[np.float64]
-    grid_q: NDArray[np.float64]
-    end_pose: NDArray[np.float64]
-    slew: float
-    linear: bool
-    solve: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None
-    reach_margin: float
-    condition_number: float
-    first: NDArray[np.float64] = field(init=False)
-    second: NDArray[np.float64] = field(init=False)
-
-    def __post_init__(self) -> None:
-        if self.linear or self.grid_s.size < 3:
-            delta = self.grid_q[-1] - self.grid_q[0]
-            self.first = np.broadcast_to(delta, self.grid_q.shape)
-            self.second = np.zeros_like(self.grid_q)
-        else:
-            step = float(self.grid_s[1] - self.grid_s[0])  # uniform grids only
-            self.first = _uniform_derivative(self.grid_q, step)
-            self.second = _uniform_derivative(self.first, step)
-
-    @property
-    def stationary(self) -> bool:
-        """The path does not move (already at the target)."""
-        return self.slew < 1e-12 and float(np.max(np.abs(self.grid_q - self.grid_q[0]))) < 1e-12
-
-    def derivatives(
-        self, s: NDArray[np.float64], solved: NDArray[np.float64] | None = None
-    ) -> tuple[NDArray[np.float64], ...]:
-        """``q, dq/ds, d^2q/ds^2`` at ``s`` (N,), each (N, 3); ``solved`` is ``solve(s)``
-        when the caller already has it."""
-        if self.linear or self.solve is None:
-            start = self.grid_q[0]
-            delta = self.grid_q[-1] - start
-            q = start + s[:, None] * delta
-            return q, np.broadcast_to(delta, q.shape), np.zeros_like(q)
-        q = self.solve(s) if solved is None else solved
-        # Linear interpolation of the sampled derivatives: the velocities feed only the
-        # Hermite segments between exact positions, so their small error does not
-        # accumulate.
-        grid = self.grid_s
-        index = np.clip(np.searchsorted(grid, s, side="right") - 1, 0, grid.size - 2)
-        weight = ((s - grid[index]) / (grid[index + 1] - grid[index]))[:, None]
-        first = self.first[index] * (1.0 - weight) + self.first[index + 1] * weight
-        second = self.second[index] * (1.0 - weight) + self.second[index + 1] * weight
-        return q, first, second
-
-    def rate_caps(self, settings: PlannerSettings, budget: float) -> tuple[float, float]:
-        """Largest ``ds/dt`` (1/s) and ``d^2s/dt^2`` (1/s^2) within every limit.
-
-        Both are ``inf`` for a stationary path.
-        """
-        if self.stationary:
-            return math.inf, math.inf
-        vmax = settings.max_velocity * budget
-        amax = settings.max_acceleration * budget
-        slew_cap = settings.max_slew_rate * budget / self.slew if self.slew > 0.0 else math.inf
-        with np.errstate(divide="ignore", invalid="ignore"):
-            if self.linear:
-                delta = np.abs(self.grid_q[-1] - self.grid_q[0])
-                rate = min(float(np.min(vmax / delta)), slew_cap)
-                return rate, float(np.min(amax / delta))
-            vmax = vmax * _CURVED_PATH_HEADROOM
-            amax = amax * _CURVED_PATH_HEADROOM
-            # Between samples the derivatives may exceed the sampled values a little.
-            first = np.abs(self.first)
-            second = np.abs(self.second)
-            first = np.maximum(first, np.roll(first, 1, axis=0)) * 1.02
-            second = np.maximum(second, np.roll(second, 1, axis=0)) * 1.1
-            rate = min(float(np.min(vmax / first)), slew_cap)
-            # Keep at most half of the acceleration for the curvature term q'' (ds/dt)^2.
-            rate = min(rate, float(np.sqrt(np.min(0.5 * amax / second))))
-            accel = float(np.nanmin((amax - second * rate**2) / first))
-        return rate, accel
-
-
 _Samples = tuple[
     NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]
 ]
 """``(times, s, ds/dt, d^2s/dt^2, path solved at s)`` of one timing of a path."""
 
 
-def _uniform_derivative(values: NDArray[np.float64], step: float) -> NDArray[np.float64]:
-    """Second-order finite-difference derivative along axis 0 of uniform samples."""
-    out = np.empty_like(values)
-    out[1:-1] = (values[2:] - values[:-2]) / (2.0 * step)
-    out[0] = (-3.0 * values[0] + 4.0 * values[1] - values[2]) / (2.0 * step)
-    out[-1] = (3.0 * values[-1] - 4.0 * values[-2] + values[-3]) / (2.0 * step)
-    return out
-
-
 _PROJECTION_CLEARANCE = 0.01
 """Extra distance (rad) from the thresholds for a projected degraded-mode direction."""
-
-
-def _slerp(start: NDArray[np.float64], end: NDArray[np.float64], s: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Great-circle interpolation between unit vectors, uniform in arc length (N, 3)."""
-    angle = float(np.arccos(np.clip(start @ end, -1.0, 1.0)))
-    if angle < 1e-12:
-        return np.broadcast_to(start, (s.size, 3)).copy()
-    sin_angle = math.sin(angle)
-    return (np.sin((1.0 - s) * angle)[:, None] * start + np.sin(s * angle)[:, None] * end) / sin_angle
-
-
-def _unit(vector: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``vector`` (3,) divided by its length."""
-    return vector / math.sqrt(float(vector @ vector))
-
-
-def _great_circle_poses(
-    start: NDArray[np.float64],
-    end: NDArray[np.float64],
-    angle: float,
-    sin_angle: float,
-    s: NDArray[np.float64],
-    plunge: float,
-    plunge_change: float,
-) -> NDArray[np.float64]:
-    """``(tilt, azimuth, plunge + s plunge_change)`` along the great circle, (N, 3).
-
-    The arithmetic of :func:`_slerp` and ``tilt_azimuth_from_direction`` for unit
-    ``start`` and ``end`` at ``angle`` apart (``sin_angle`` its sine), ``angle`` not
-    within 1e-9 of pi (so every direction is a finite unit vector and needs no
-    validation).
-    """
-    out = np.empty((s.size, 3))
-    if angle < 1e-12:
-        direction = np.broadcast_to(start, (s.size, 3))
-    else:
-        direction = (np.sin((1.0 - s) * angle)[:, None] * start + np.sin(s * angle)[:, None] * end) / sin_angle
-    x, y = direction[:, 0], direction[:, 1]
-    out[:, 0] = np.arctan2(np.hypot(x, y), direction[:, 2])
-    out[:, 1] = np.arctan2(y, x)
-    out[:, 2] = plunge + s * plunge_change
-    return out
 
 
 def _fmt(values: ArrayLike) -> str:
@@ -784,7 +522,7 @@ class MotionPlanner:
             raise CommandRejected(self._limit_text(arm, theta))
         if not settings.limits.plunge_lower <= plunge <= settings.limits.plunge_upper:
             raise CommandRejected(self._plunge_text(plunge))
-        fast = _tpp_knee_out_scalar(settings.geometry, (theta, plunge, phi), arm - 1, settings.limits)
+        fast = knee_out_base_angles_from_tpp_scalar(settings.geometry, (theta, plunge, phi), arm, settings.limits)
         if fast is not None:
             # The regular case in plain floats; anything else is explained by the full
             # function below.
@@ -852,7 +590,7 @@ class MotionPlanner:
         a motor limit that the motion in progress respected.
         """
         start = self._pin_stuck(start) if len(self._stuck) < 2 else start
-        brake = _Brake(start.velocity, self._settings.max_acceleration.copy())
+        brake = Brake(start.velocity, self._settings.max_acceleration.copy())
         duration = float(np.max(brake.stop_times))
         times = self._sample_times(duration, brake.stop_time_list)
         offset, rate, accel = brake.evaluate(times)
@@ -954,7 +692,7 @@ class MotionPlanner:
         if np.any(steep):
             k = pick(steep)
             return (k, f"motion reaches tilt {float(poses[k, 0]):.4f} rad above max_tilt {settings.max_tilt:.4f} rad"), nan, nan
-        margin, cond = _singularity_measures(settings.geometry, q, poses)
+        margin, cond = singularity_measures_unchecked(settings.geometry, q, poses)
         floor = np.full(q.shape[0], settings.min_reach_margin)
         ceiling = np.full(q.shape[0], settings.max_condition_number)
         if from_start:
@@ -999,10 +737,10 @@ class MotionPlanner:
             return None, poses
         settings = self._settings
         if poses is None:
-            poses = _pointing_rows(settings.geometry, q)
+            poses = pointing_rows_unchecked(settings.geometry, q)
         if not ((poses >= bounds.pose_low) & (poses <= bounds.pose_high)).all():
             return None, poses
-        margin, cond = _singularity_measures(settings.geometry, q, poses)
+        margin, cond = singularity_measures_unchecked(settings.geometry, q, poses)
         return self._clear_of_singularities(margin.min(axis=1).tolist(), cond.tolist(), from_start, strict_last), poses
 
     def _inspect_clear_scalar(
@@ -1018,7 +756,7 @@ class MotionPlanner:
         for row in q.tolist():
             if not all(low <= angle <= high for low, angle, high in zip(q_low, row, q_high)):
                 return None
-            inspected = _inspection_scalar(geometry, row)
+            inspected = inspect_base_angles_scalar(geometry, row)
             if inspected is None:
                 return None
             (tilt, _, plunge), margins, matrix = inspected
@@ -1152,18 +890,18 @@ class MotionPlanner:
                 f"(which gives {_fmt(solved)} rad for the same pose): use a base-angle command to return to it"
             )
 
-    def _joint_path(self, start: NDArray[np.float64], target: NDArray[np.float64]) -> _Path:
+    def _joint_path(self, start: NDArray[np.float64], target: NDArray[np.float64]) -> JointPath:
         """Straight line in base angles, validated at every ``_PATH_RESOLUTION`` rad."""
         samples = max(2, int(math.ceil(float(np.max(np.abs(target - start))) / _PATH_RESOLUTION)) + 1)
         grid_s = np.linspace(0.0, 1.0, samples)
         grid_q = start + grid_s[:, None] * (target - start)
         grid_q[-1] = target
         # Finite by construction (start and target are), so the unvalidated core applies.
-        poses = _pointing_rows(self._settings.geometry, grid_q)
+        poses = pointing_rows_unchecked(self._settings.geometry, grid_q)
         reason, margin, cond = self._inspect(grid_q, poses, True, lambda: f"target base angles {_fmt(target)} rad")
         if reason is not None:
             raise CommandRejected(reason)
-        return _Path(grid_s, grid_q, poses[-1].copy(), 0.0, True, None, margin, cond)
+        return JointPath(grid_s, grid_q, poses[-1].copy(), 0.0, True, None, margin, cond)
 
     def _pointing_path(
         self,
@@ -1172,7 +910,7 @@ class MotionPlanner:
         plunge: float | None,
         stuck: tuple[int, float] | None,
         target_angles: tuple[float, float] | None = None,
-    ) -> _Path:
+    ) -> JointPath:
         """Great circle from the pose of ``start`` to unit ``direction``.
 
         The plunge is interpolated linearly to ``plunge`` (None: held), or follows from
@@ -1206,16 +944,16 @@ class MotionPlanner:
                 if end_plunge == start_plunge:
                     grid_poses = constant_plunge_path(start_direction, direction, start_plunge, samples)
                 else:
-                    tilt, azimuth = tilt_azimuth_from_direction(_slerp(start_direction, direction, grid_s))
+                    tilt, azimuth = tilt_azimuth_from_direction(slerp(start_direction, direction, grid_s))
                     grid_poses = np.stack([tilt, azimuth, start_plunge + grid_s * (end_plunge - start_plunge)], axis=-1)
             elif end_plunge == start_plunge:
                 # constant_plunge_path without its validation: it normalises both ends and
                 # takes the angle between them with numpy's sin.
-                a, e = _unit(start_direction), _unit(direction)
+                a, e = unit_vector(start_direction), unit_vector(direction)
                 unit_angle = float(np.arccos(max(-1.0, min(1.0, float(a @ e)))))
-                grid_poses = _great_circle_poses(a, e, unit_angle, float(np.sin(unit_angle)), grid_s, start_plunge, 0.0)
+                grid_poses = great_circle_poses(a, e, unit_angle, float(np.sin(unit_angle)), grid_s, start_plunge, 0.0)
             else:
-                grid_poses = _great_circle_poses(
+                grid_poses = great_circle_poses(
                     start_direction, direction, angle, math.sin(angle), grid_s, start_plunge, end_plunge - start_plunge
                 )
             if target_angles is not None:
@@ -1223,7 +961,7 @@ class MotionPlanner:
                 grid_poses[-1, :2] = target_angles
             # Every pose is finite with tilt in [0, pi]: the unvalidated IK applies; the
             # full one explains a failure.
-            grid_q, reachable = _knee_out_rows(settings.geometry, grid_poses, settings.limits)
+            grid_q, reachable = knee_out_base_angles_unchecked(settings.geometry, grid_poses, settings.limits)
             if not reachable.all():
                 ik = base_angles_from_pointing(settings.geometry, grid_poses, limits=settings.limits)
                 bad = np.flatnonzero(~ik.reachable)
@@ -1238,17 +976,17 @@ class MotionPlanner:
 
             def solve(s: NDArray[np.float64]) -> NDArray[np.float64]:
                 if not regular:
-                    t, a = tilt_azimuth_from_direction(_slerp(start_direction, direction, s))
+                    t, a = tilt_azimuth_from_direction(slerp(start_direction, direction, s))
                     poses = np.stack([t, a, start_plunge + s * (end_plunge - start_plunge)], axis=-1)
                     return base_angles_from_pointing(settings.geometry, poses, limits=settings.limits).base_angles
-                poses = _great_circle_poses(
+                poses = great_circle_poses(
                     start_direction, direction, angle, sin_angle, s, start_plunge, end_plunge - start_plunge
                 )
-                return _knee_out_rows(settings.geometry, poses, settings.limits)[0]
+                return knee_out_base_angles_unchecked(settings.geometry, poses, settings.limits)[0]
 
         else:
             motor, stuck_angle = stuck
-            tilt, azimuth = tilt_azimuth_from_direction(_slerp(start_direction, direction, grid_s))
+            tilt, azimuth = tilt_azimuth_from_direction(slerp(start_direction, direction, grid_s))
             solved = pointing_with_stuck_motor(settings.geometry, settings.limits, motor, stuck_angle, tilt, azimuth)
             if not np.all(solved.reachable):
                 k = int(np.flatnonzero(~solved.reachable)[0])
@@ -1261,7 +999,7 @@ class MotionPlanner:
             grid_poses = np.stack([tilt, azimuth, solved.plunge], axis=-1)
 
             def solve(s: NDArray[np.float64]) -> NDArray[np.float64]:
-                t, a = tilt_azimuth_from_direction(_slerp(start_direction, direction, s))
+                t, a = tilt_azimuth_from_direction(slerp(start_direction, direction, s))
                 return pointing_with_stuck_motor(settings.geometry, settings.limits, motor, stuck_angle, t, a).base_angles
 
         self._require_operating_branch(start, grid_q[0])
@@ -1270,7 +1008,7 @@ class MotionPlanner:
         reason, margin, cond = self._inspect(grid_q, grid_poses, True, lambda: f"target pointing {_fmt(grid_poses[-1])}")
         if reason is not None:
             raise CommandRejected(reason)
-        return _Path(grid_s, grid_q, grid_poses[-1].copy(), angle, False, solve, margin, cond)
+        return JointPath(grid_s, grid_q, grid_poses[-1].copy(), angle, False, solve, margin, cond)
 
     def _plan_degraded_direction(
         self, start: MotionState, direction: NDArray[np.float64], start_time: float, scheme: str
@@ -1304,54 +1042,26 @@ class MotionPlanner:
         return replace(plan, pointing_error=error, note=note)
 
     def _sample_times(self, duration: float, knots: Sequence[float]) -> NDArray[np.float64]:
-        """Uniform times every ``point_period`` or less plus the knots, 0 to ``duration``."""
-        if duration <= 0.0:
-            return np.zeros(1)
-        if not duration <= MAX_PLAN_DURATION:
-            raise CommandRejected(
-                f"the motion would last {duration:.6g} s: longer than MAX_PLAN_DURATION = {MAX_PLAN_DURATION:g} s")
-        count = max(1, int(math.ceil(duration / self._settings.point_period - 1e-9)))
-        if count + 1 + len(knots) > MAX_PLAN_POINTS:
-            raise CommandRejected(
-                f"the motion would need {count + 1} trajectory points ({duration:.6g} s at point_period "
-                f"{self._settings.point_period:g} s): more than MAX_PLAN_POINTS = {MAX_PLAN_POINTS}")
-        # np.linspace(0, duration, count + 1) in plain floats (its arithmetic: i * step,
-        # or i / count * duration when the step underflows; the end exactly): a few tens
-        # of points, where numpy's per-call costs dominate.
-        step = duration / count
-        if step == 0.0:
-            uniform = [i / count * duration for i in range(count)]
-        else:
-            uniform = [i * step for i in range(count)]
-        uniform.append(duration)
-        # A point within a millisecond of the one before adds nothing (keep the ends); with
-        # a point period of a few milliseconds, within a quarter period (the uniform points
-        # themselves are a period apart and must all stay: a 1 ms period once lost every
-        # interior point to this rule).
-        close = min(1e-3, 0.25 * step) if step > 0.0 else 1e-3
-        extra = [float(k) for k in knots if close < k < duration - close]
-        if not extra:
-            return np.array(uniform)
-        merged = sorted(uniform + extra)
-        last = len(merged) - 1
-        times = [merged[0]]
-        times.extend(merged[k] for k in range(1, len(merged)) if k == last or merged[k] - merged[k - 1] > close)
-        if len(times) > 2 and times[-1] - times[-2] <= close:
-            del times[-2]
-        return np.array(times)
+        """Uniform times every ``point_period`` or less plus the knots, 0 to ``duration``
+        (:func:`~canfield_ros.time_law.trajectory_sample_times` within the plan limits)."""
+        try:
+            return trajectory_sample_times(
+                duration, knots, self._settings.point_period, MAX_PLAN_POINTS, MAX_PLAN_DURATION)
+        except ValueError as error:
+            raise CommandRejected(str(error)) from None
 
     def _plan(
         self,
         start: MotionState,
         start_time: float,
         scheme: str,
-        make_path: Callable[[NDArray[np.float64]], _Path],
+        make_path: Callable[[NDArray[np.float64]], JointPath],
     ) -> Plan:
         settings = self._settings
         moving = bool(np.any(np.abs(start.velocity) > _MOVING_SPEED))
         # Every attempt brakes at the full acceleration limit and gives the path the full
         # budget, so the brake, its check, the path and its rate caps are shared.
-        brake = _Brake(start.velocity if moving else np.zeros(ARM_COUNT), settings.max_acceleration)
+        brake = Brake(start.velocity if moving else np.zeros(ARM_COUNT), settings.max_acceleration)
         path_start = start.position + brake.travel
         if moving:
             reason = self.validate_trajectory_positions(np.vstack([start.position, path_start]))
@@ -1362,12 +1072,12 @@ class MotionPlanner:
         else:
             attempts = [("rest", False)]
         path = make_path(path_start)
-        rate, accel = path.rate_caps(settings, 1.0)
+        rate, accel = path.rate_caps(settings.max_velocity, settings.max_acceleration, settings.max_slew_rate)
         if not (rate > 0.0 and accel > 0.0):
             raise CommandRejected("the path cannot be timed within the velocity and acceleration limits")
         brake_time = float(np.max(brake.stop_times)) if moving else 0.0
         last_reason = ""
-        laws = [_TimeLaw.fastest(rate, accel, delay=0.0 if overlap else brake_time) for _, overlap in attempts]
+        laws = [TrapezoidTimeLaw.fastest(rate, accel, delay=0.0 if overlap else brake_time) for _, overlap in attempts]
         if not path.stationary and not all(law.rate > 0.0 for law in laws):
             # Never an "accepted" plan that does not move.
             raise CommandRejected(
@@ -1404,7 +1114,7 @@ class MotionPlanner:
                 # path starts): slow the path down by the excess and evaluate again.
                 for _ in range(3):
                     stretch = ratio * 1.01
-                    law = _TimeLaw.fastest(law.rate / stretch, law.acceleration / stretch**2, law.delay)
+                    law = TrapezoidTimeLaw.fastest(law.rate / stretch, law.acceleration / stretch**2, law.delay)
                     trajectory = self._timed(path, law, brake, start, path_start, start_time, brake_time)
                     if trajectory is None:
                         raise CommandRejected("the path leaves the workspace between its validation samples")
@@ -1434,7 +1144,7 @@ class MotionPlanner:
             )
         raise CommandRejected(last_reason or "cannot plan the motion")
 
-    def _refused_at_start(self, path: _Path, law: _TimeLaw, brake: _Brake) -> bool:
+    def _refused_at_start(self, path: JointPath, law: TrapezoidTimeLaw, brake: Brake) -> bool:
         """True when the overlapped (blend) timing ``law`` of ``path`` with ``brake`` is
         refused by its first trajectory point alone.
 
@@ -1479,7 +1189,7 @@ class MotionPlanner:
         return max(ratio_v, ratio_a)
 
     def _law_samples(
-        self, law: _TimeLaw, brake: _Brake, brake_time: float
+        self, law: TrapezoidTimeLaw, brake: Brake, brake_time: float
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """Trajectory times (s, from 0) of ``law`` with ``brake``, and ``s, ds/dt, d^2s/dt^2``
         there."""
@@ -1490,9 +1200,9 @@ class MotionPlanner:
 
     def _timed(
         self,
-        path: _Path,
-        law: _TimeLaw,
-        brake: _Brake,
+        path: JointPath,
+        law: TrapezoidTimeLaw,
+        brake: Brake,
         start: MotionState,
         path_start: NDArray[np.float64],
         start_time: float,

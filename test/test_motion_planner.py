@@ -32,6 +32,7 @@ from canfield_ros.motion_planner import (
     Trajectory,
 )
 from canfield_ros.setpoint_stream import Trajectory as BridgeTrajectory
+from canfield_ros.time_law import Brake, TrapezoidTimeLaw, trajectory_sample_times
 from canfield_ros.workspace import pointing_with_stuck_motor
 
 GEOMETRY = Geometry(0.08, 0.12)
@@ -515,16 +516,15 @@ def _vector_law(law, t):
 @given(st.floats(0.01, 50.0), st.floats(0.01, 500.0), st.floats(0.0, 2.0), st.lists(st.floats(-1.0, 5.0), max_size=4),
        st.sampled_from([0.001, 0.002, 0.02, 0.5]))
 def test_sample_times_cover_the_motion_and_the_law_equals_the_array_code(rate, acceleration, delay, knots, period):
-    from canfield_ros.motion_planner import MAX_PLAN_POINTS, _TimeLaw
+    from canfield_ros.motion_planner import MAX_PLAN_DURATION, MAX_PLAN_POINTS
 
-    planner = MotionPlanner(make_settings(point_period=period))
-    law = _TimeLaw.fastest(rate, acceleration, delay)
+    law = TrapezoidTimeLaw.fastest(rate, acceleration, delay)
     duration = law.delay + law.duration
     if duration / period + 1 + len(law.knots + knots) > MAX_PLAN_POINTS:
-        with pytest.raises(CommandRejected, match="MAX_PLAN_POINTS"):
-            planner._sample_times(duration, law.knots + knots)
+        with pytest.raises(ValueError, match="MAX_PLAN_POINTS"):
+            trajectory_sample_times(duration, law.knots + knots, period, MAX_PLAN_POINTS, MAX_PLAN_DURATION)
         return
-    times = planner._sample_times(duration, law.knots + knots)
+    times = trajectory_sample_times(duration, law.knots + knots, period, MAX_PLAN_POINTS, MAX_PLAN_DURATION)
     # From 0 to the end, strictly increasing, never more than a point period apart (plus
     # the merge distance: a uniform point just after a knot gives way to the knot).
     close = min(1e-3, 0.25 * period)
@@ -544,19 +544,19 @@ def test_sample_times_cover_the_motion_and_the_law_equals_the_array_code(rate, a
 @DERANDOMIZED
 @given(reachable_pointing, reachable_pointing, st.floats(0.05, 0.95))
 def test_blend_refused_at_start_implies_the_full_blend_is_refused(first, second, fraction):
-    from canfield_ros.motion_planner import _BLEND_ACCEPT, _Brake, _TimeLaw
+    from canfield_ros.motion_planner import _BLEND_ACCEPT
 
     planner = MotionPlanner(make_settings())
     plan = planner.plan_pointing(at_rest(), first, 0.0)
     state = plan.trajectory.state_at(fraction * plan.trajectory.duration)
-    brake = _Brake(state.velocity, AMAX)
+    brake = Brake(state.velocity, AMAX)
     path_start = state.position + brake.travel
     try:
         path = planner._pointing_path(path_start, direction_from_tilt_azimuth(*second[:2]), second[2], None)
     except CommandRejected:
         return
-    rate, accel = path.rate_caps(planner.settings, 1.0)
-    law = _TimeLaw.fastest(rate, accel)
+    rate, accel = path.rate_caps(VMAX, AMAX, SLEW)
+    law = TrapezoidTimeLaw.fastest(rate, accel)
     brake_time = float(np.max(brake.stop_times))
     blend = planner._timed(path, law, brake, state, path_start, 0.0, brake_time)
     if planner._refused_at_start(path, law, brake):
