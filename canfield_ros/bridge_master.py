@@ -89,10 +89,6 @@ BAD_FRAME_KINDS = (
     'rx_overflow',         # frames the receiver dropped (kernel receive buffer full)
 )
 
-_DRIVE_HANDLED_KINDS = {cp.FrameKind.TPDO1, cp.FrameKind.TPDO2, cp.FrameKind.EMCY,
-                        cp.FrameKind.HEARTBEAT, cp.FrameKind.SDO_TX}
-
-
 class BridgeMaster(BootAndHoming, RequestSequencing, CyclicExchange):
     """CANopen master for three CiA 402 drives in cyclic synchronous position mode.
 

@@ -23,14 +23,8 @@ from canfield_ros.drive_description import BootPlan, ObjectAddress
 __all__ = ['DriveConfig', 'DriveSnapshot', 'BusSnapshot', 'CycleSample', 'RequestOutcome',
            'DriveState', 'PendingRequest', 'Throttle', 'angle_from_counts',
            'counts_from_angle', 'latency_start', 'CONTROLWORD', 'TARGET_POSITION',
-           'STATUSWORD', 'POSITION_ACTUAL', 'VELOCITY_ACTUAL', 'RPDO_SOURCES', 'TPDO_FIELDS',
+           'VELOCITY_ACTUAL', 'RPDO_SOURCES', 'TPDO_FIELDS',
            'STALE_PERIODS', 'CW_HOMING_START', 'SW_HOMING_ATTAINED', 'SW_HOMING_ERROR']
-
-STATUSWORD = ObjectAddress(0x6041)
-
-
-POSITION_ACTUAL = ObjectAddress(0x6064)
-
 
 VELOCITY_ACTUAL = ObjectAddress(0x606C)
 

@@ -308,7 +308,6 @@ class ControllerNode(Node):
         self._measured: _Measured | None = None
         self._last_state_publish = -math.inf
         self._last_marker_publish = -math.inf
-        self._faults: dict[int, tuple[float, str]] = {}
         # Drive faults from the fault monitor (motor -> description): hold while any.
         self._drive_faults: dict[int, str] = {}
         # Motor -> (CiA 402 state reported by the bridge, time.monotonic() since when it is

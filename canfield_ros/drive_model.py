@@ -523,15 +523,6 @@ class SimulatedDrive:
         return (cob_id == self._sdo_rx or cob_id in self._rpdo_by_cob_id
                 or (cob_id >= 0x700 and cob_id - 0x700 in self._consumed))
 
-    def receive_cob_ids(self) -> frozenset[int]:
-        """The COB-IDs :meth:`listens_to` accepts now (besides NMT and SYNC)."""
-        return frozenset({self._sdo_rx, *self._rpdo_by_cob_id,
-                          *(0x700 + node for node in self._consumed)})
-
-    def tpdo_cob_ids(self) -> tuple[int, ...]:
-        """COB-IDs of the valid TPDOs, TPDO1 first."""
-        return tuple(p.cob_id for p in self._tpdos if p.cob_id is not None)
-
     def _rebuild_pdos(self, now: float | None = None) -> None:
         now = self._time if now is None else now
         old = {(p.direction, p.number): p for p in self._rpdos + self._tpdos}
@@ -627,11 +618,6 @@ class SimulatedDrive:
     def homing_attained(self) -> bool:
         """The last homing completed (statusword bit 12 in homing mode)."""
         return self._homing_attained
-
-    @property
-    def homing_error(self) -> bool:
-        """The last homing failed (statusword bit 13 in homing mode)."""
-        return self._homing_error
 
     # ----------------------------------------------------------------------------------
     # Inputs

@@ -27,7 +27,6 @@ from visualization_msgs.msg import Marker, MarkerArray
 __all__ = [
     "seconds_from_time",
     "time_from_seconds",
-    "duration_from_seconds",
     "values_from_joint_state",
     "direction_from_vector3_stamped",
     "joint_trajectory_message",
@@ -117,14 +116,6 @@ def time_from_seconds(seconds: float) -> Time:
     if nanoseconds < 0:
         raise ValueError(f"time must be >= 0 s, got {seconds!r}")
     return Time(sec=nanoseconds // _NANO, nanosec=nanoseconds % _NANO)
-
-
-def duration_from_seconds(seconds: float) -> Duration:
-    """Float seconds (>= 0) as ``builtin_interfaces/Duration``."""
-    nanoseconds = int(round(seconds * _NANO))
-    if nanoseconds < 0:
-        raise ValueError(f"duration must be >= 0 s, got {seconds!r}")
-    return Duration(sec=nanoseconds // _NANO, nanosec=nanoseconds % _NANO)
 
 
 def values_from_joint_state(message: JointState, names: Sequence[str]) -> NDArray[np.float64]:
