@@ -1,7 +1,9 @@
-"""Stall detector (pure): synthetic per-SYNC streams from the real setpoint stream and a
-motor model with the simulated drives' lag, acceleration limit and torque law."""
+"""Stall detector (pure): synthetic per-SYNC streams from the real setpoint stream and the
+simulator's own drives (drive_model.SimulatedDrive: its lag, acceleration limit and torque
+law), driven over RPDO1 and SYNC as the bridge drives them."""
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -9,7 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from canfield_ros.drive_model import MotorModelParameters
+from canfield_ros import canopen_protocol as cp
+from canfield_ros import drive_description as dd
+from canfield_ros.drive_model import MotorModelParameters, SimulatedDrive
 from canfield_ros.setpoint_stream import MotionLimits, SetpointStream
 from canfield_ros.stall_detector import (DriveFaultKind, DriveReport, FeedbackSample,
                                          StallCause, StallDetector, StallThresholds,
@@ -19,60 +23,110 @@ PERIOD = 0.01            # 100 Hz SYNC
 RATED_TORQUE = 2.0       # N m per 1000 per mille (config/drives.yaml)
 LOWER, UPPER = 0.35, 3.05
 DETECTION_TARGET = 0.05  # s after onset (issue 5)
+UNITS = cp.MotorUnits(4096, 100.0, 1, 0.0)
+MASTER = 127
+# The drive's own monitors are off: what the detector sees comes from the motor alone, and
+# a test says when the drive faults (``enabled = False``).
+BOOT_SETTINGS = dd.BootSettings(master_node_id=MASTER, master_heartbeat_timeout_ms=0,
+                                heartbeat_period_ms=0, sync_period=PERIOD,
+                                following_error_window=0xFFFFFFFF,
+                                following_error_timeout_ms=0,
+                                position_limits_counts=(cp.INT32_MIN, cp.INT32_MAX))
 
 
-class MotorModel:
-    """One axis as drive_model.SimulatedDrive moves it (same laws, 1 ms sub-steps)."""
+@functools.lru_cache(maxsize=None)
+def _dictionary_and_plan(node: int):
+    """The simulated drive's object dictionary and the bridge's boot plan for it (both
+    read-only here: parsed once, shared by every axis of that node)."""
+    od = dd.load_object_dictionary('', node)
+    return od, dd.boot_plan(od, node, BOOT_SETTINGS)
 
-    def __init__(self, theta: float, params: MotorModelParameters = MotorModelParameters()):
-        self.params = params
-        self.theta = theta
-        self.velocity = 0.0
-        self.acceleration = 0.0
-        self.blocked = False
-        self.blockage_angle: float | None = None
-        self.halted = False
-        self.enabled = True
 
-    def step(self, target: float | None, dt: float) -> None:
-        p = self.params
-        if not self.enabled or self.halted:
-            target = None
-        steps = 10
-        h = dt / steps
-        v0 = self.velocity
-        for _ in range(steps):
-            if self.blocked:
-                self.velocity = 0.0
-                continue
-            if target is None:
-                desired = 0.0
-            else:
-                error = target - self.theta
-                desired = error / max(p.lag_time_constant, h)
-                stop = math.sqrt(2.0 * p.max_acceleration * abs(error))
-                desired = math.copysign(min(abs(desired), stop, p.max_velocity), desired)
-            dv = min(max(desired - self.velocity, -p.max_acceleration * h),
-                     p.max_acceleration * h)
-            self.velocity += dv
-            previous = self.theta
-            self.theta += self.velocity * h
-            a = self.blockage_angle
-            if a is not None and (previous - a) * (self.theta - a) <= 0:
-                self.theta, self.velocity, self.blocked = a, 0.0, True
-        self.acceleration = 0.0 if self.blocked else (self.velocity - v0) / dt
+class DriveAxis:
+    """One axis: a simulated drive (drive_model.SimulatedDrive) booted with the bridge's
+    boot plan and enabled in cyclic synchronous position mode.
 
-    def effort(self, target: float | None) -> float:
-        p = self.params
-        if not self.enabled:
-            return 0.0
-        active = None if self.halted else target
-        error = 0.0 if active is None else active - self.theta
-        if self.blocked:
-            return math.copysign(p.max_torque_permille, error or 1.0) * RATED_TORQUE / 1000
-        torque = 1000.0 * self.acceleration / p.max_acceleration + p.torque_per_rad * error
-        return max(-p.max_torque_permille, min(p.max_torque_permille, torque)) \
-            * RATED_TORQUE / 1000
+    The test's switches act on the drive as the real causes would: ``blocked`` and
+    ``blockage_angle`` are silent mechanical blockages (``inject_blockage``), ``halted``
+    is controlword bit 8, ``enabled = False`` a disabled (faulted) drive: no torque.
+    """
+
+    def __init__(self, node: int, theta: float) -> None:
+        self.node = node
+        od, plan = _dictionary_and_plan(node)
+        self.drive = SimulatedDrive(node, UNITS, MotorModelParameters(), od=od, initial_angle=theta)
+        for write in plan.writes:
+            self.drive.write_object(write.address.index, write.address.subindex, write.value)
+        self.drive.on_frame(cp.NMT_COB_ID, cp.encode_nmt(cp.NmtCommand.START, node), 0.0)
+        self._halted = False
+        self.controlword = 0
+        self._enable()
+        assert self.drive.state is cp.Cia402State.OPERATION_ENABLED
+
+    def _enable(self) -> None:
+        for _ in range(6):
+            state = self.drive.state
+            if state is cp.Cia402State.OPERATION_ENABLED:
+                break
+            self.controlword = cp.controlword_toward(state, previous_controlword=self.controlword)
+            self.drive.write_object(0x6040, 0, self.controlword)
+
+    def sync(self, target: float, now: float) -> tuple[float, float, float]:
+        """RPDO1 (controlword, ``target`` rad) then SYNC at ``now``; the drive's position
+        (rad), velocity (rad/s) and torque (N m) at that SYNC."""
+        controlword = self.controlword | (cp.CW_HALT_BIT if self._halted else 0)
+        self.drive.on_frame(cp.rpdo1_cob_id(self.node),
+                            cp.encode_rpdo1(controlword, UNITS.counts_from_angle(target)), now)
+        self.drive.on_sync(now)
+        torque = self.drive.object_value(0x6077) * RATED_TORQUE / 1000
+        return self.theta, self.velocity, torque
+
+    @property
+    def theta(self) -> float:
+        return self.drive.true_angle
+
+    @property
+    def velocity(self) -> float:
+        return self.drive.true_velocity
+
+    @property
+    def blocked(self) -> bool:
+        return self.drive.blocked
+
+    @blocked.setter
+    def blocked(self, value: bool) -> None:
+        if value:
+            self.drive.inject_blockage(None, reported=False)
+        else:
+            self.drive.clear_blockage()
+
+    @property
+    def blockage_angle(self) -> float | None:
+        raise AttributeError('write-only')
+
+    @blockage_angle.setter
+    def blockage_angle(self, angle: float) -> None:
+        self.drive.inject_blockage(angle, reported=False)
+
+    @property
+    def halted(self) -> bool:
+        return self._halted
+
+    @halted.setter
+    def halted(self, value: bool) -> None:
+        self._halted = value
+
+    @property
+    def enabled(self) -> bool:
+        return self.drive.state is cp.Cia402State.OPERATION_ENABLED
+
+    @enabled.setter
+    def enabled(self, value: bool) -> None:
+        if value:
+            self._enable()
+        else:
+            self.controlword = cp.CW_SHUTDOWN
+            self.drive.write_object(0x6040, 0, self.controlword)
 
 
 class Rig:
@@ -88,7 +142,7 @@ class Rig:
                                                   [max_velocity] * 3,
                                                   [max_acceleration] * 3), PERIOD)
         self.stream.reset(np.array(start, dtype=float))
-        self.motors = [MotorModel(a) for a in start]
+        self.motors = [DriveAxis(node, a) for node, a in enumerate(start, start=1)]
         self.target = np.array(start, dtype=float)  # what the drives work on now
         self.previous = [(m.theta, m.velocity, 0.0) for m in self.motors]
         self.t = 0.0
@@ -102,10 +156,8 @@ class Rig:
         sample = FeedbackSample.from_arrays(
             self.t, [m[0] for m in measured], [m[1] for m in measured], setpoint,
             [m[2] for m in measured] if self.report_effort else None)
-        self.previous = [(m.theta, m.velocity, m.effort(self.target[i]))
-                         for i, m in enumerate(self.motors)]
-        for i, motor in enumerate(self.motors):
-            motor.step(self.target[i], PERIOD)
+        # The drives work on the setpoint of the cycle before from this SYNC on.
+        self.previous = [m.sync(self.target[i], self.t) for i, m in enumerate(self.motors)]
         self.target = setpoint.copy()
         self.t += PERIOD
         return sample
@@ -482,7 +534,8 @@ def test_silent_blockage_at_rest_is_detected_by_saturated_torque(motor, angle):
     rig.run(0.1)
     (stall,) = rig.stalls
     assert stall.motor == motor and stall.cause is StallCause.TORQUE
-    assert stall.angle == pytest.approx(angle)
+    # At rest on its target, which the bus carries in whole counts.
+    assert stall.angle == pytest.approx(UNITS.angle_from_counts(UNITS.counts_from_angle(angle)))
     assert stall.detected - onset <= DETECTION_TARGET
     assert 'torque saturated' in stall.description
 
