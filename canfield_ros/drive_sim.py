@@ -186,10 +186,10 @@ class DriveHandle:
     @property
     def node_id(self) -> int:
         """CANopen node id of the drive."""
-        return self._simulator._drives[self._index].node_id
+        return self._simulator.config.node_ids[self._index]
 
     def _call(self, action: Callable[[SimulatedDrive, float], Any]) -> Any:
-        return self._simulator._with_drive(self._index, action)
+        return self._simulator.with_drive(self._index, action)
 
     # -- fault injection ---------------------------------------------------------------
     def inject_blockage(self, angle: float | None = None, reported: bool = True) -> None:
@@ -210,14 +210,14 @@ class DriveHandle:
 
     def reboot(self) -> None:
         """Power on / reset: boot-up frame, PRE_OPERATIONAL, SWITCH_ON_DISABLED."""
-        self._call(lambda d, now: self._simulator._send(d.reboot(now)))
+        self._call(lambda d, now: self._simulator.send(d.reboot(now)))
 
     def power_cycle(self, off_time: float = 0.5) -> None:
         """Power loss now, reboot after ``off_time`` seconds (in a timer thread)."""
         if not (math.isfinite(off_time) and off_time >= 0):
             raise ValueError(f'off_time = {off_time!r} must be >= 0 (s)')
         self.power_loss()
-        self._simulator._schedule(off_time, self.reboot)
+        self._simulator.schedule(off_time, self.reboot)
 
     def inject_emcy(self, code: int, fault: bool = False) -> None:
         """Send EMCY ``code``; with ``fault`` the drive also faults."""
@@ -386,7 +386,7 @@ class DriveSimulator:
             frames = [drive.bootup_frame() for drive in self._drives]
             for drive in self._drives:
                 drive.update(now)
-            self._send(frames)
+            self.send(frames)
         self._dispatcher = dispatcher.start()
         self._tick_thread = threading.Thread(target=self._tick_loop, name='drive_sim tick',
                                              daemon=True)
@@ -430,15 +430,21 @@ class DriveSimulator:
         return DriveHandle(self, motor - 1)
 
 
-    def _with_drive(self, index: int, action: Callable[[SimulatedDrive, float], Any]) -> Any:
+    def with_drive(self, index: int, action: Callable[[SimulatedDrive, float], Any]) -> Any:
+        """Run ``action(drive, now)`` on drive ``index`` (0-based) under the simulator's lock.
+
+        ``now`` is the simulator's clock; what the drive emits once the action is done
+        (EMCY, boot-up) is sent at once. Returns the action's result.
+        """
         with self._lock:
             now = self._clock()
             drive = self._drives[index]
             result = action(drive, now)
-            self._send(drive.poll(now))
+            self.send(drive.poll(now))
             return result
 
-    def _schedule(self, delay: float, action: Callable[[], None]) -> None:
+    def schedule(self, delay: float, action: Callable[[], None]) -> None:
+        """Run ``action`` after ``delay`` seconds in a daemon timer thread (not once stopping)."""
         if self._stopping.is_set():
             return
         timer = threading.Timer(delay, action)
@@ -467,7 +473,7 @@ class DriveSimulator:
             frames: list[Frame] = []
             for drive in self._drives:
                 frames.extend(drive.on_sync(now))
-            self._send(frames)
+            self.send(frames)
 
     def _on_broadcast_frame(self, msg: can.Message) -> None:
         with self._lock:
@@ -475,7 +481,7 @@ class DriveSimulator:
             frames: list[Frame] = []
             for drive in self._drives:
                 frames.extend(drive.on_frame(msg.arbitration_id, msg.data, now))
-            self._send(frames)
+            self.send(frames)
 
     def _on_node_frame(self, msg: can.Message) -> None:
         cob_id = msg.arbitration_id
@@ -485,7 +491,7 @@ class DriveSimulator:
             for drive in self._drives:
                 if drive.powered and drive.listens_to(cob_id):
                     frames.extend(drive.on_frame(cob_id, msg.data, now))
-            self._send(frames)
+            self.send(frames)
 
     def _tick_loop(self) -> None:
         period = self._tick_period
@@ -496,7 +502,7 @@ class DriveSimulator:
                 frames: list[Frame] = []
                 for drive in self._drives:
                     frames.extend(drive.poll(now))
-                self._send(frames)
+                self.send(frames)
             next_tick += period
             delay = next_tick - self._clock()
             if delay < 0:
@@ -504,7 +510,8 @@ class DriveSimulator:
                 delay = 0.0
             self._stopping.wait(delay)
 
-    def _send(self, frames: Sequence[Frame]) -> None:
+    def send(self, frames: Sequence[Frame]) -> None:
+        """Send ``frames`` (COB-ID, data) on the bus; nothing while the bus is closed."""
         bus = self._bus
         if bus is None:
             return
