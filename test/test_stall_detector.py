@@ -417,9 +417,9 @@ def test_a_following_error_report_right_after_mechanical_evidence_is_a_stuck_mot
     rig.motors[0].blocked = True
     for _ in range(20):  # up to the first sample of evidence: standstill, off, pushing
         rig.run(PERIOD)
-        if rig.detector._tracks[0].evidence is not None:
+        if rig.detector.evidence(1) is not None:
             break
-    assert rig.detector._tracks[0].evidence is not None and rig.stalls == []
+    assert rig.detector.evidence(1) is not None and rig.stalls == []
     rig.detector.restart_evidence(0.3)  # the monitor was stalled
     rig.motors[0].enabled = False  # the drive faults: no torque, setpoint slaved
     rig.run(0.05)
@@ -443,7 +443,7 @@ def test_a_following_error_report_without_mechanical_evidence_is_a_drive_fault()
     rig.motors[0].blocked = True
     for _ in range(20):
         rig.run(PERIOD)
-        if rig.detector._tracks[0].evidence is not None:
+        if rig.detector.evidence(1) is not None:
             break
     rig.detector.restart_evidence(0.3)
     rig.motors[0].enabled = False
