@@ -934,6 +934,7 @@ def simulated_drive_object_dictionary(node_id: int | None = None) -> cod.ObjectD
                mappable=True))
     plain(_var('Modes of operation display', 0x6061, 0, I8, 'ro', MODE_PROFILE_POSITION,
                mappable=True))
+    plain(_var('Position demand value', 0x6062, 0, I32, 'ro', 0, mappable=True))
     plain(_var('Position actual value', 0x6064, 0, I32, 'ro', 0, mappable=True))
     plain(_var('Following error window', 0x6065, 0, U32, 'rw', 20000))
     plain(_var('Following error time out', 0x6066, 0, U16, 'rw', 10))
@@ -953,6 +954,7 @@ def simulated_drive_object_dictionary(node_id: int | None = None) -> cod.ObjectD
         _var('Speed during search for switch', 0x6099, 1, U32, 'rw', 0),
         _var('Speed during search for zero', 0x6099, 2, U32, 'rw', 0)])
     plain(_var('Homing acceleration', 0x609A, 0, U32, 'rw', 0))
+    plain(_var('Velocity offset', 0x60B1, 0, I32, 'rww', 0, mappable=True))
     compound(cod.ODRecord, 'Interpolation time period', 0x60C2, [
         count(0x60C2, 2),
         _var('Interpolation time period value', 0x60C2, 1, U8, 'rw', 1),

@@ -67,9 +67,14 @@ Behaviour in the CiA 402 states
   decelerate to rest, then FAULT, holding position). The NMT state is kept.
 - Cyclic synchronous position (0x6060 = 8): the motor follows target position 0x607A,
   clamped to the software position limits 0x607D (when min < max; statusword bit 11
-  while clamped). Following error: in OPERATION_ENABLED, |target − actual| beyond 0x6065
+  while clamped), with linear interpolation: a new target received at time t0 (at a
+  SYNC, for a synchronous RPDO) moves the position demand (0x6062) linearly from its
+  value at t0 to the target over the interpolation time period 0x60C2 (value·10^index s),
+  then holds it. Velocity offset 0x60B1 (counts/s) is the feed-forward of the position
+  loop. Following error: in OPERATION_ENABLED, |demand − actual| beyond 0x6065
   for longer than 0x6066 ms sets statusword bit 13, sends EMCY 0x8611 and faults
-  (0x6065 = 0xFFFFFFFF: off). Interpolation period 0x60C2 is stored, not used.
+  (0x6065 = 0xFFFFFFFF: off). Holding position (below) and a mode change set the demand
+  to the target and the velocity offset to 0.
 - Homing (0x6060 = 6): in OPERATION_ENABLED a rising edge of controlword bit 4 starts the
   method of 0x6098 (a falling edge or halt interrupts it). 35 and 37: the current position
   becomes the home position at once (position actual := home offset 0x607C). 19: home
@@ -94,11 +99,12 @@ homing moves the reference; incremental (``incremental_encoder=True``): position
 0 at power-up (and after a reset node) wherever the motor is, until homed.
 
 Motor model, in θ (radians of the base angle, see :class:`~canfield_ros.canopen_protocol.
-MotorUnits`): each sub-step of at most 1 ms, the desired velocity is the first-order-lag
-velocity ``(target − θ)/τ``, limited to the maximum velocity and to the velocity from
-which the maximum deceleration still stops at the target; the velocity moves toward it
+MotorUnits`): each sub-step of at most 1 ms, the desired velocity is the velocity offset
+plus the first-order-lag correction ``(demand − θ)/τ`` (demand at the start of the
+sub-step), the correction limited to the velocity from which the maximum deceleration
+still stops at the demand, the sum to the maximum velocity; the velocity moves toward it
 by at most ``a_max·dt``. Torque (per mille of rated torque) is
-``1000·a/a_max + torque_per_rad·(target − θ)``, saturated at 0x6072.
+``1000·a/a_max + torque_per_rad·(demand − θ)``, saturated at 0x6072.
 
 Fault injection: blockages, transmitter loss, power loss, EMCY, encoder noise, and for SDO:
 :meth:`~SimulatedDrive.inject_sdo_abort` (answer every access to an object with an abort
@@ -445,6 +451,7 @@ class SimulatedDrive:
         self._reset_communication_state(now)
         # Keep the target where the motor is so that enabling never moves it.
         self._set(0x607A, 0, self._position_counts())
+        self._reset_demand()
         self._update_feedback_objects()
         self._blockage_reported = False
 
@@ -941,15 +948,51 @@ class SimulatedDrive:
             return min(max(target, low), high)
         return target
 
-    def _motion_command(self) -> float | None:
-        """θ target of the position loop (CSP), or None."""
+    def _interpolation_period(self) -> float:
+        """Interpolation time period 0x60C2 (value · 10^index), s; 0 without the object."""
+        value = self._get(0x60C2, 1, 0)
+        index = self._get(0x60C2, 2, 0)
+        return float(value) * 10.0 ** index if value > 0 else 0.0
+
+    def _start_interpolation(self) -> None:
+        """A new target 0x607A (or new limits): the demand moves linearly from where it is
+        now to the effective target over one interpolation period (CSP linear
+        interpolation)."""
+        self._demand_from = self._demand_counts(self._time)
+        self._demand_to = float(self._effective_target())
+        self._demand_start = self._time
+        self._demand_period = self._interpolation_period()
+
+    def _reset_demand(self) -> None:
+        """The position demand jumps to the target, the velocity offset is 0."""
+        self._demand_from = self._demand_to = float(self._effective_target())
+        self._demand_start = self._time
+        self._demand_period = 0.0
+        self._set(0x60B1, 0, 0)
+
+    def _demand_counts(self, t: float) -> float:
+        """Position demand (as 0x6062, unrounded) at time ``t``, counts: the effective
+        target, reached linearly over the interpolation period after it was received."""
+        target = self._demand_to
+        elapsed = t - self._demand_start
+        if self._demand_period <= 0.0 or elapsed >= self._demand_period:
+            return target
+        fraction = max(0.0, elapsed / self._demand_period)
+        return self._demand_from + (target - self._demand_from) * fraction
+
+    def _motion_command(self, t: float | None = None) -> tuple[float, float] | None:
+        """(θ position demand, velocity offset in rad/s) of the position loop (CSP) at
+        ``t`` (default: now), or None."""
         if self.state is not Cia402State.OPERATION_ENABLED:
             return None
         if self._previous_controlword & cp.CW_HALT_BIT:
             return None
         if self._get(0x6061) != cp.MODE_CYCLIC_SYNCHRONOUS_POSITION:
             return None
-        return self.units.angle_from_counts(self._effective_target() - self._offset_counts)
+        demand = self._demand_counts(self._time if t is None else t) - self._offset_counts
+        per_rad = self.units.counts_per_radian
+        return (self.units.zero_offset + demand / per_rad,
+                self._get(0x60B1, 0, 0) / per_rad)
 
     def _homing_motion(self) -> tuple[float, float] | None:
         """(desired velocity, acceleration limit) of a homing in progress, or None."""
@@ -978,17 +1021,21 @@ class SimulatedDrive:
             if homing is not None:
                 desired, accel_limit = homing
             else:
-                target = self._motion_command()
-                if target is None:
+                # The demand where this sub-step starts, where θ is: evaluated at its
+                # end, a moving demand would make the motor lead by one sub-step.
+                command = self._motion_command(t - dt_step)
+                if command is None:
                     desired = 0.0
                 else:
+                    target, feed_forward = command
                     error = target - self._theta
                     tau = max(model.lag_time_constant, dt_step)
-                    desired = error / tau
+                    correction = error / tau
                     # Do not overshoot the target because of the deceleration limit.
                     stop_speed = math.sqrt(2.0 * model.max_acceleration * abs(error))
-                    desired = math.copysign(min(abs(desired), stop_speed, model.max_velocity),
-                                            desired)
+                    correction = math.copysign(min(abs(correction), stop_speed), correction)
+                    desired = min(max(feed_forward + correction, -model.max_velocity),
+                                  model.max_velocity)
             dv = min(max(desired - self._velocity, -accel_limit * dt_step),
                      accel_limit * dt_step)
             self._velocity += dv
@@ -1053,8 +1100,10 @@ class SimulatedDrive:
         self._offset_counts = self._get(0x607C) - self._raw_counts(theta)
 
     def _hold_here(self) -> None:
-        """Take the actual position as target (the drive holds where it stands)."""
+        """Take the actual position as target and demand (the drive holds where it
+        stands), velocity offset 0."""
         self._set(0x607A, 0, self._position_counts())
+        self._reset_demand()
 
     def _jam(self) -> None:
         self._blocked = True
@@ -1063,8 +1112,8 @@ class SimulatedDrive:
 
     def _torque_permille(self) -> int:
         limit = self._get(0x6072, 0, self.model.max_torque_permille)
-        target = self._motion_command()
-        error = 0.0 if target is None else target - self._theta
+        command = self._motion_command()
+        error = 0.0 if command is None else command[0] - self._theta
         if self._blocked and self.state in (Cia402State.OPERATION_ENABLED,
                                             Cia402State.QUICK_STOP_ACTIVE,
                                             Cia402State.FAULT_REACTION_ACTIVE):
@@ -1084,7 +1133,7 @@ class SimulatedDrive:
                 or self._previous_controlword & cp.CW_HALT_BIT):
             self._following_error_since = None
             return
-        error = abs(self._effective_target() - self._position_counts())
+        error = abs(self._demand_counts(t) - self._position_counts())
         if error <= window:
             self._following_error_since = None
             return
@@ -1529,7 +1578,9 @@ class SimulatedDrive:
         return 0
 
     def _after_write(self, index: int, sub: int, value: Any) -> None:
-        if index == 0x6060:
+        if (index, sub) == (0x607A, 0) or index == 0x607D:
+            self._start_interpolation()
+        elif index == 0x6060:
             if self._get(0x6061) != value:
                 self._set(0x6061, 0, value)
                 self._homing = None
@@ -1570,6 +1621,9 @@ class SimulatedDrive:
         torque = self._torque_permille()
         self._set(0x6077, 0, max(cp.INT16_MIN, min(cp.INT16_MAX, torque)))
         mode = self._get(0x6061)
+        demand = (round(self._demand_counts(self._time))
+                  if mode == cp.MODE_CYCLIC_SYNCHRONOUS_POSITION else position)
+        self._set(0x6062, 0, max(cp.INT32_MIN, min(cp.INT32_MAX, demand)))
         at_rest = abs(self._velocity) < 1e-3
         internal_limit = False
         if mode == cp.MODE_CYCLIC_SYNCHRONOUS_POSITION:

@@ -183,7 +183,8 @@ def test_torque_rises_with_effort_and_saturates():
         master.cycle(target=UNITS.counts_from_angle(2.0 + 0.002 * k))
         torques.append(master.drive.object_value(0x6077))
     assert 0 < max(torques) < 2000
-    master.run(2 * PERIOD, target=UNITS.counts_from_angle(3.0))  # applied at the next SYNC
+    # Applied at the next SYNC, reached by the demand one interpolation period later.
+    master.run(3 * PERIOD, target=UNITS.counts_from_angle(3.0))
     assert master.drive.object_value(0x6077) == 2000  # 0x6072 max torque
 
 

@@ -151,11 +151,12 @@ class Cycle:
         self.controlword = controlword if controlword is not None else \
             cp.controlword_toward(state, previous_controlword=self.controlword)
         position = self.feedback.get((0x6064, 0), 0)
-        (rpdo,) = self.plan.rpdos
         values = {(0x6040, 0): self.controlword,
-                  (0x607A, 0): position if target is None else target}
-        self.drive.on_frame(rpdo.cob_id(NODE), rpdo.encode(
-            [values[(a.index, a.subindex)] for a in rpdo.addresses]), self.now)
+                  (0x607A, 0): position if target is None else target,
+                  (0x60B1, 0): 0}
+        for rpdo in self.plan.rpdos:
+            self.drive.on_frame(rpdo.cob_id(NODE), rpdo.encode(
+                [values[(a.index, a.subindex)] for a in rpdo.addresses]), self.now)
 
     @property
     def state(self) -> S:
@@ -185,7 +186,7 @@ def test_factory_defaults_are_silent_and_not_csp():
     assert frames == []  # no TPDO (asynchronous, no event timer), no heartbeat
     # The defaults are the dictionary's, object by object.
     for address, value in dd.defaults(drive.object_dictionary).items():
-        if address.index not in (0x6041, 0x6064, 0x607A, 0x6072):  # live or from the model
+        if address.index not in (0x6041, 0x6062, 0x6064, 0x607A, 0x6072):  # live or model
             assert drive.object_value(address.index, address.subindex) == value, address
 
 
