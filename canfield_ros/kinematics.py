@@ -32,6 +32,8 @@ from typing import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from canfield_ros.validation import finite_array, positive
+
 __all__ = [
     "ARM_COUNT",
     "KNEE_OUT",
@@ -166,16 +168,6 @@ def describe_failure(failure: ArrayLike) -> str:
 # --------------------------------------------------------------------------------------
 
 
-def _finite_positive(name: str, value: float) -> float:
-    try:
-        number = float(value)
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"{name} must be a number, got {value!r}") from error
-    if not np.isfinite(number) or number <= 0.0:
-        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
-    return number
-
-
 @dataclass(frozen=True)
 class Geometry:
     """Dimensions of a Canfield joint.
@@ -192,8 +184,8 @@ class Geometry:
     l: float  # noqa: E741 - the conventions' name for the link length
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "b", _finite_positive("b", self.b))
-        object.__setattr__(self, "l", _finite_positive("l", self.l))
+        object.__setattr__(self, "b", positive("b", self.b))
+        object.__setattr__(self, "l", positive("l", self.l))
 
     @property
     def r(self) -> float:
@@ -233,8 +225,8 @@ class Limits:
                 "motor limits must satisfy 0 <= lower < upper <= 2*pi, got "
                 f"lower={lower.tolist()!r}, upper={upper.tolist()!r}"
             )
-        plunge_lower = _finite_positive("plunge_lower", self.plunge_lower)
-        plunge_upper = _finite_positive("plunge_upper", self.plunge_upper)
+        plunge_lower = positive("plunge_lower", self.plunge_lower)
+        plunge_upper = positive("plunge_upper", self.plunge_upper)
         if plunge_lower >= plunge_upper:
             raise ValueError(
                 f"plunge_lower={plunge_lower!r} must be below plunge_upper={plunge_upper!r}"
@@ -270,15 +262,7 @@ class Limits:
 
 def _as_poses(name: str, values: ArrayLike) -> NDArray[np.float64]:
     """Return ``values`` as a float array of shape (..., 3), rejecting bad input."""
-    try:
-        array = np.asarray(values, dtype=float)
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"{name} must be numeric, got {values!r}") from error
-    if array.ndim == 0 or array.shape[-1] != ARM_COUNT:
-        raise ValueError(f"{name} must have shape (..., 3), got shape {array.shape}")
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} must be finite, got {array.tolist()!r}")
-    return array
+    return finite_array(name, values, last=ARM_COUNT)
 
 
 def _check_arm(arm: int, name: str = "arm") -> int:

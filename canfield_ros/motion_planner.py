@@ -47,6 +47,7 @@ from typing import Callable, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from canfield_ros import validation
 from canfield_ros.kinematics import (
     ARM_COUNT,
     Failure,
@@ -148,10 +149,7 @@ def _vector(name: str, value: ArrayLike, length: int = ARM_COUNT) -> NDArray[np.
 
 
 def _positive(name: str, value: float) -> float:
-    number = float(value)
-    if not (math.isfinite(number) and number > 0.0):
-        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
-    return number
+    return validation.positive(name, value)
 
 
 @dataclass(frozen=True)

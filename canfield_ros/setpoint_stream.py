@@ -38,6 +38,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from canfield_ros import validation
+
 __all__ = [
     'JOINT_NAMES', 'NUM_MOTORS', 'MAX_TRAJECTORY_POINTS', 'MAX_TRAJECTORY_DURATION',
     'VELOCITY_TOLERANCE',
@@ -64,16 +66,7 @@ VELOCITY_TOLERANCE = 1e-6
 
 def _as_vector(name: str, value: npt.ArrayLike, length: int = NUM_MOTORS) -> np.ndarray:
     """Return ``value`` as a finite float vector of ``length`` or raise ValueError."""
-    try:
-        vector = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f'{name} is not a sequence of numbers '
-                         f'({type(value).__name__})') from None
-    if vector.shape != (length,):
-        raise ValueError(f'{name} must have {length} values, got shape {vector.shape}')
-    if not np.all(np.isfinite(vector)):
-        raise ValueError(f'{name} = {vector.tolist()} is not finite')
-    return vector
+    return validation.vector(name, value, length)
 
 
 @dataclass(frozen=True)

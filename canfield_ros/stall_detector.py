@@ -63,6 +63,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from canfield_ros import canopen_protocol as cp
+from canfield_ros.validation import in_range
 
 __all__ = [
     "MOTOR_COUNT",
@@ -120,15 +121,6 @@ class DriveFaultKind(enum.Enum):
 #: bus-off, CAN overrun...).
 _COMMUNICATION_EMCY_MASK = 0xFF00
 _COMMUNICATION_EMCY_CLASS = 0x8100
-
-
-def _checked(name: str, value: float, low: float, high: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise ValueError(f"{name} = {value!r} must be a number")
-    value = float(value)
-    if not (math.isfinite(value) and low <= value <= high):
-        raise ValueError(f"{name} = {value!r} must lie in [{low:g}, {high:g}]")
-    return value
 
 
 @dataclass(frozen=True)
@@ -192,7 +184,7 @@ class StallThresholds:
     def __post_init__(self) -> None:
         for item in fields(self):
             low, high = self._RANGES[item.name]
-            object.__setattr__(self, item.name, _checked(item.name, getattr(self, item.name),
+            object.__setattr__(self, item.name, in_range(item.name, getattr(self, item.name),
                                                          low, high))
         if self.following_error_min_effort >= self.stall_effort:
             raise ValueError(

@@ -40,7 +40,7 @@ from canfield_ros.kinematics import (
     mirror_normal,
     tilt_azimuth_from_direction,
 )
-from canfield_ros.validation import integer_in_range
+from canfield_ros.validation import finite_array, integer_in_range
 
 __all__ = [
     "DirectionGrid",
@@ -142,13 +142,6 @@ def direction_grid(
     )
 
 
-def _as_angles(name: str, values: ArrayLike) -> NDArray[np.float64]:
-    array = np.asarray(values, dtype=float)
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} must be finite, got {array.tolist()!r}")
-    return array
-
-
 def _check_tilt(tilt: NDArray[np.float64]) -> None:
     if np.any(tilt < 0.0) or np.any(tilt >= np.pi):
         raise ValueError(f"tilt must lie in [0, pi), got {tilt[(tilt < 0) | (tilt >= np.pi)]!r}")
@@ -172,8 +165,8 @@ def plunge_interval(
         The reachable plunges form the closed interval ``[lower, upper]``; both ``nan``
         where the direction is unreachable at every plunge.
     """
-    tilt = _as_angles("tilt", tilt)
-    azimuth = _as_angles("azimuth", azimuth)
+    tilt = finite_array("tilt", tilt)
+    azimuth = finite_array("azimuth", azimuth)
     _check_tilt(tilt)
     tilt, azimuth = np.broadcast_arrays(tilt, azimuth)
     normal = mirror_normal(tilt, azimuth)
@@ -315,8 +308,8 @@ def pointing_with_stuck_motor(
     theta_k = float(stuck_angle)
     if not np.isfinite(theta_k):
         raise ValueError(f"stuck_angle must be finite, got {stuck_angle!r}")
-    tilt = _as_angles("tilt", tilt)
-    azimuth = _as_angles("azimuth", azimuth)
+    tilt = finite_array("tilt", tilt)
+    azimuth = finite_array("azimuth", azimuth)
     _check_tilt(tilt)
     tilt, azimuth = np.broadcast_arrays(tilt, azimuth)
     normal = mirror_normal(tilt, azimuth)
