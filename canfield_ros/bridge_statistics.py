@@ -11,6 +11,8 @@ import collections
 
 import numpy as np
 
+from canfield_ros.validation import show
+
 __all__ = ['CycleStatistics', 'TIMING_SAMPLES']
 
 #: Ring-buffer length for SYNC times and cycle durations (about 100 s at 1 kHz).
@@ -23,7 +25,7 @@ class CycleStatistics:
 
     def __init__(self, samples: int = TIMING_SAMPLES) -> None:
         if not (isinstance(samples, int) and samples > 1):
-            raise ValueError(f'samples = {samples!r} must be an integer > 1')
+            raise ValueError(f'samples = {show(samples)} must be an integer > 1')
         self._samples = samples
         self._sync_times = np.full(samples, np.nan)
         self._durations = np.full(samples, np.nan)

@@ -21,6 +21,7 @@ from typing import Any
 import can
 
 from canfield_ros.can_bus import FrameDispatcher, open_bus
+from canfield_ros.validation import show
 
 __all__ = ['BusState', 'BusLink', 'frame_bits']
 
@@ -56,7 +57,7 @@ def frame_bits(data_length: int) -> int:
         Bits, e.g. 135 for 8 data bytes.
     """
     if not 0 <= data_length <= 8:
-        raise ValueError(f'data_length = {data_length!r} must be 0..8')
+        raise ValueError(f'data_length = {show(data_length)} must be 0..8')
     return 44 + 8 * data_length + (34 + 8 * data_length - 1) // 4 + 3
 
 

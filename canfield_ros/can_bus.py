@@ -30,6 +30,7 @@ from can.interfaces.udp_multicast import UdpMulticastBus
 from can.interfaces.udp_multicast.utils import unpack_message
 
 from canfield_ros.canopen_protocol import classify_cob_id
+from canfield_ros.validation import show
 
 __all__ = ['SUPPORTED_INTERFACES', 'UDP_MULTICAST_PORT', 'open_bus', 'multicast_group_for',
            'OwnFrameFilteringUdpMulticastBus', 'FrameDispatcher', 'FrameHandler']
@@ -67,7 +68,7 @@ def multicast_group_for(channel: str) -> str:
         # .0.0 and .255.255 avoided for tidiness; any host part in 239.255/16 is valid.
         return f'239.255.{(digest >> 8) % 254 + 1}.{digest % 254 + 1}'
     if not address.is_multicast:
-        raise ValueError(f'can_channel {channel!r} is an IP address but not a multicast '
+        raise ValueError(f'can_channel {show(channel)} is an IP address but not a multicast '
                          'address (224.0.0.0/4 or ff00::/8)')
     return channel
 
@@ -182,12 +183,12 @@ def open_bus(interface: str, channel: str, bitrate: int | None = None, *,
         when the SocketCAN interface does not exist.
     """
     if interface not in SUPPORTED_INTERFACES:
-        raise ValueError(f'can_interface {interface!r} is not one of {SUPPORTED_INTERFACES}')
+        raise ValueError(f'can_interface {show(interface)} is not one of {SUPPORTED_INTERFACES}')
     if not isinstance(channel, str) or not channel:
-        raise ValueError(f'can_channel {channel!r} must be a non-empty string')
+        raise ValueError(f'can_channel {show(channel)} must be a non-empty string')
     if bitrate is not None and (isinstance(bitrate, bool) or not isinstance(bitrate, int)
                                 or bitrate <= 0):
-        raise ValueError(f'can_bitrate {bitrate!r} must be a positive integer (bit/s)')
+        raise ValueError(f'can_bitrate {show(bitrate)} must be a positive integer (bit/s)')
     if interface == 'udp_multicast':
         if receive_own_messages:
             raise ValueError('receive_own_messages=True is not supported on udp_multicast')
@@ -238,7 +239,7 @@ class FrameDispatcher:
     def __init__(self, bus: can.BusABC, *, on_error: Callable[[Exception], None] | None = None,
                  logger: logging.Logger | None = None, error_backoff: float = 0.05) -> None:
         if error_backoff < 0:
-            raise ValueError(f'error_backoff = {error_backoff!r} must be >= 0')
+            raise ValueError(f'error_backoff = {show(error_backoff)} must be >= 0')
         self.bus = bus
         self._handlers: Mapping[int, tuple[FrameHandler, ...]] = {}
         self._fallbacks: tuple[FrameHandler, ...] = ()

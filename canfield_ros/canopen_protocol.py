@@ -36,7 +36,7 @@ from typing import overload
 import numpy as np
 import numpy.typing as npt
 
-from canfield_ros.validation import integer_in_range
+from canfield_ros.validation import integer_in_range, show
 
 __all__ = [
     'ProtocolError',
@@ -337,7 +337,7 @@ def encode_nmt(command: NmtCommand | int, node: int = 0) -> bytes:
     try:
         command = NmtCommand(command)
     except ValueError:
-        raise ValueError(f'NMT command {command!r} is not one of '
+        raise ValueError(f'NMT command {show(command)} is not one of '
                          f'{[hex(c) for c in NmtCommand]}') from None
     return bytes([command, integer_in_range('NMT node id', node, 0, 127)])
 
@@ -359,7 +359,7 @@ def encode_heartbeat(state: NmtState | int) -> bytes:
     try:
         return bytes([NmtState(state)])
     except ValueError:
-        raise ValueError(f'NMT state {state!r} is not one of '
+        raise ValueError(f'NMT state {show(state)} is not one of '
                          f'{[hex(s) for s in NmtState]}') from None
 
 
@@ -877,7 +877,7 @@ def statusword_for_state(state: Cia402State, *, target_reached: bool = False,
     try:
         sw = _STATE_BITS[state]
     except KeyError:
-        raise ValueError(f'state {state!r} is not a Cia402State') from None
+        raise ValueError(f'state {show(state)} is not a Cia402State') from None
     if drive_follows_target is None:
         drive_follows_target = state is Cia402State.OPERATION_ENABLED
     for flag, bit in ((target_reached, SW_TARGET_REACHED), (following_error, SW_FOLLOWING_ERROR),
@@ -988,7 +988,7 @@ def next_state(state: Cia402State, controlword: int, previous_controlword: int) 
         The state after the command.
     """
     if not isinstance(state, Cia402State):
-        raise ValueError(f'state {state!r} is not a Cia402State')
+        raise ValueError(f'state {show(state)} is not a Cia402State')
     command = command_from_controlword(controlword)
     previous = integer_in_range('previous_controlword', previous_controlword, 0, UINT16_MAX)
     if state is _S.FAULT:
@@ -1045,14 +1045,14 @@ def controlword_toward(state: Cia402State,
         Controlword (bits 0-3 and 7 only; the caller ORs in halt or mode bits).
     """
     if target not in _RANK:
-        raise ValueError(f'target state {target!r} is not one of '
+        raise ValueError(f'target state {show(target)} is not one of '
                          f'{[s.name for s in _WALKABLE_TARGETS]}')
     previous = integer_in_range('previous_controlword', previous_controlword, 0, UINT16_MAX)
     if state is _S.FAULT:
         return CW_DISABLE_VOLTAGE if previous & CW_FAULT_RESET_BIT else CW_FAULT_RESET_BIT
     if state not in _RANK:
         if not isinstance(state, Cia402State):
-            raise ValueError(f'state {state!r} is not a Cia402State')
+            raise ValueError(f'state {show(state)} is not a Cia402State')
         return CW_DISABLE_VOLTAGE
     if _RANK[state] < _RANK[target]:
         return _STEP_UP_CONTROLWORD[state]
@@ -1092,12 +1092,12 @@ class MotorUnits:
         integer_in_range('counts_per_rev', self.counts_per_rev, 1, INT32_MAX)
         if isinstance(self.gear_ratio, bool) or not isinstance(self.gear_ratio, (int, float)) \
                 or not math.isfinite(self.gear_ratio) or self.gear_ratio <= 0.0:
-            raise ValueError(f'gear_ratio = {self.gear_ratio!r} must be a finite number > 0')
+            raise ValueError(f'gear_ratio = {show(self.gear_ratio)} must be a finite number > 0')
         if isinstance(self.direction, bool) or self.direction not in (1, -1):
-            raise ValueError(f'direction = {self.direction!r} must be +1 or -1')
+            raise ValueError(f'direction = {show(self.direction)} must be +1 or -1')
         if isinstance(self.zero_offset, bool) or not isinstance(self.zero_offset, (int, float)) \
                 or not math.isfinite(self.zero_offset):
-            raise ValueError(f'zero_offset = {self.zero_offset!r} must be a finite number (rad)')
+            raise ValueError(f'zero_offset = {show(self.zero_offset)} must be a finite number (rad)')
 
     @property
     def counts_per_radian(self) -> float:
@@ -1188,19 +1188,19 @@ class MotorUnits:
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             # Scalar fast path, same rounding as numpy.rint (half to even).
             if not math.isfinite(value):
-                raise ValueError(f'{name} = {value!r} is not finite')
+                raise ValueError(f'{name} = {show(value)} is not finite')
             counts = round(transform(float(value)))
             if not INT32_MIN <= counts <= INT32_MAX:
-                raise ValueError(f'{name} = {value!r} gives counts outside the i32 range')
+                raise ValueError(f'{name} = {show(value)} gives counts outside the i32 range')
             return counts
         try:
             values = np.asarray(value, dtype=np.float64)
         except (TypeError, ValueError):
-            raise ValueError(f'{name} = {value!r} is not a number or array of numbers') from None
+            raise ValueError(f'{name} = {show(value)} is not a number or array of numbers') from None
         if not np.all(np.isfinite(values)):
-            raise ValueError(f'{name} = {value!r} is not finite')
+            raise ValueError(f'{name} = {show(value)} is not finite')
         counts = np.rint(transform(values))
         if np.any(counts < INT32_MIN) or np.any(counts > INT32_MAX):
-            raise ValueError(f'{name} = {value!r} gives counts outside the i32 range')
+            raise ValueError(f'{name} = {show(value)} gives counts outside the i32 range')
         counts = counts.astype(np.int64)
         return int(counts) if counts.ndim == 0 else counts

@@ -14,6 +14,7 @@ from typing import Any, Mapping
 import yaml
 
 from canfield_ros.kinematics import Geometry, Limits
+from canfield_ros.validation import show
 
 __all__ = [
     "default_config_dir",
@@ -86,7 +87,7 @@ def load_parameters(path: str | Path, node: str | None = None) -> dict[str, Any]
         if not isinstance(section, Mapping) or not isinstance(
             section.get("ros__parameters"), Mapping
         ):
-            raise ValueError(f"{path}: section {key!r} has no ros__parameters mapping")
+            raise ValueError(f"{path}: section {show(key)} has no ros__parameters mapping")
         _flatten("", section["ros__parameters"], merged)
     return merged
 
@@ -96,7 +97,7 @@ def geometry_from_parameters(parameters: Mapping[str, Any]) -> Geometry:
     try:
         return Geometry(parameters["geometry.b"], parameters["geometry.l"])
     except KeyError as error:
-        raise ValueError(f"missing parameter {error.args[0]!r}") from error
+        raise ValueError(f"missing parameter {show(error.args[0])}") from error
 
 
 def limits_from_parameters(parameters: Mapping[str, Any], geometry: Geometry) -> Limits:
@@ -109,7 +110,7 @@ def limits_from_parameters(parameters: Mapping[str, Any], geometry: Geometry) ->
             parameters["plunge_limits.upper"],
         )
     except KeyError as error:
-        raise ValueError(f"missing parameter {error.args[0]!r}") from error
+        raise ValueError(f"missing parameter {show(error.args[0])}") from error
     except TypeError as error:
         raise ValueError(f"bad limit parameters: {error}") from error
     return limits.check_geometry(geometry)

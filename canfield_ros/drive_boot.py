@@ -27,6 +27,7 @@ from canopen.sdo import SdoAbortedError, SdoClient, SdoCommunicationError
 from canfield_ros import canopen_protocol as cp
 from canfield_ros.drive_description import (BootPlan, SdoRead, SdoWrite, describe_sdo_abort,
                                             format_address)
+from canfield_ros.validation import show
 
 __all__ = ['BootError', 'BootResult', 'SdoChannel', 'run_boot']
 
@@ -98,9 +99,9 @@ class SdoChannel:
                  attempts: int = 3) -> None:
         self.node_id = cp.validate_node_id(node_id)
         if not (isinstance(attempts, int) and attempts >= 1):
-            raise ValueError(f'sdo attempts = {attempts!r} must be an integer >= 1')
+            raise ValueError(f'sdo attempts = {show(attempts)} must be an integer >= 1')
         if not (isinstance(timeout, (int, float)) and 0 < timeout <= 10):
-            raise ValueError(f'sdo_timeout = {timeout!r} s must be in (0, 10]')
+            raise ValueError(f'sdo_timeout = {show(timeout)} s must be in (0, 10]')
         self._client = SdoClient(cp.sdo_rx_cob_id(node_id), cp.sdo_tx_cob_id(node_id), od)
         self._client.network = _Network(send)  # type: ignore[assignment]
         self._client.RESPONSE_TIMEOUT = float(timeout)

@@ -216,15 +216,15 @@ class MotorModelParameters:
         for name in ('max_velocity', 'max_acceleration'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f'{name} = {value!r} must be a finite number > 0')
+                raise ValueError(f'{name} = {validation.show(value)} must be a finite number > 0')
         for name in ('lag_time_constant', 'torque_per_rad'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ValueError(f'{name} = {value!r} must be a finite number >= 0')
+                raise ValueError(f'{name} = {validation.show(value)} must be a finite number >= 0')
         if isinstance(self.max_torque_permille, bool) or \
                 not isinstance(self.max_torque_permille, int) or \
                 not 1 <= self.max_torque_permille <= cp.INT16_MAX:
-            raise ValueError(f'max_torque_permille = {self.max_torque_permille!r} must be an '
+            raise ValueError(f'max_torque_permille = {validation.show(self.max_torque_permille)} must be an '
                              f'integer in [1, {cp.INT16_MAX}]')
 
 
@@ -354,25 +354,25 @@ class SimulatedDrive:
                  home_switch_angle: float | None = None) -> None:
         self.node_id = cp.validate_node_id(node_id)
         if not isinstance(units, MotorUnits):
-            raise ValueError(f'units = {units!r} must be a MotorUnits')
+            raise ValueError(f'units = {validation.show(units)} must be a MotorUnits')
         self.units = units
         self.model = model if model is not None else MotorModelParameters()
         if not isinstance(self.model, MotorModelParameters):
-            raise ValueError(f'model = {model!r} must be a MotorModelParameters')
+            raise ValueError(f'model = {validation.show(model)} must be a MotorModelParameters')
         if not (isinstance(initial_angle, (int, float)) and math.isfinite(initial_angle)):
-            raise ValueError(f'initial_angle = {initial_angle!r} must be finite')
+            raise ValueError(f'initial_angle = {validation.show(initial_angle)} must be finite')
         if not isinstance(incremental_encoder, bool):
-            raise ValueError(f'incremental_encoder = {incremental_encoder!r} must be a bool')
+            raise ValueError(f'incremental_encoder = {validation.show(incremental_encoder)} must be a bool')
         if home_switch_angle is not None and not (
                 isinstance(home_switch_angle, (int, float))
                 and math.isfinite(home_switch_angle)
                 and abs(home_switch_angle / _MICRO) <= cp.INT32_MAX):
-            raise ValueError(f'home_switch_angle = {home_switch_angle!r} must be a finite '
+            raise ValueError(f'home_switch_angle = {validation.show(home_switch_angle)} must be a finite '
                              'angle within ±2147 rad, or None')
         if od is None:
             od = dd.load_object_dictionary('', self.node_id)
         if not isinstance(od, cod.ObjectDictionary):
-            raise ValueError(f'od = {od!r} must be a canopen ObjectDictionary')
+            raise ValueError(f'od = {validation.show(od)} must be a canopen ObjectDictionary')
         self.object_dictionary = od
         self.incremental_encoder = incremental_encoder
         self._vars: dict[tuple[int, int], cod.ODVariable] = {}
@@ -760,7 +760,7 @@ class SimulatedDrive:
             Advance the model to this time first.
         """
         if angle is not None and not math.isfinite(angle):
-            raise ValueError(f'blockage angle = {angle!r} must be finite or None')
+            raise ValueError(f'blockage angle = {validation.show(angle)} must be finite or None')
         if now is not None:
             self.update(now)
         self.blockage_mode = BlockageMode.REPORTED if reported else BlockageMode.SILENT
@@ -838,7 +838,8 @@ class SimulatedDrive:
     def set_encoder_noise(self, std_counts: float, seed: int | None = None) -> None:
         """Add Gaussian noise of ``std_counts`` (counts, ≥ 0) to the reported position."""
         if not (math.isfinite(std_counts) and std_counts >= 0):
-            raise ValueError(f'encoder noise std_counts = {std_counts!r} must be finite and >= 0')
+            raise ValueError(f'encoder noise std_counts = {validation.show(std_counts)} must be '
+                             'finite and >= 0')
         self._noise_std_counts = float(std_counts)
         if seed is not None:
             self._rng = np.random.default_rng(seed)

@@ -32,7 +32,7 @@ from typing import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from canfield_ros.validation import finite_array, positive
+from canfield_ros.validation import finite_array, positive, show
 
 __all__ = [
     "ARM_COUNT",
@@ -217,19 +217,19 @@ class Limits:
         upper = np.asarray(self.motor_upper, dtype=float)
         for name, values in (("motor_lower", lower), ("motor_upper", upper)):
             if values.shape != (ARM_COUNT,):
-                raise ValueError(f"{name} must hold 3 angles, got {values.tolist()!r}")
+                raise ValueError(f"{name} must hold 3 angles, got {show(values.tolist())}")
             if not np.all(np.isfinite(values)):
-                raise ValueError(f"{name} must be finite, got {values.tolist()!r}")
+                raise ValueError(f"{name} must be finite, got {show(values.tolist())}")
         if np.any(lower < 0.0) or np.any(upper > _TWO_PI) or np.any(lower >= upper):
             raise ValueError(
                 "motor limits must satisfy 0 <= lower < upper <= 2*pi, got "
-                f"lower={lower.tolist()!r}, upper={upper.tolist()!r}"
+                f"lower={show(lower.tolist())}, upper={show(upper.tolist())}"
             )
         plunge_lower = positive("plunge_lower", self.plunge_lower)
         plunge_upper = positive("plunge_upper", self.plunge_upper)
         if plunge_lower >= plunge_upper:
             raise ValueError(
-                f"plunge_lower={plunge_lower!r} must be below plunge_upper={plunge_upper!r}"
+                f"plunge_lower={show(plunge_lower)} must be below plunge_upper={show(plunge_upper)}"
             )
         object.__setattr__(self, "motor_lower", tuple(float(v) for v in lower))
         object.__setattr__(self, "motor_upper", tuple(float(v) for v in upper))
@@ -240,7 +240,7 @@ class Limits:
         """Raise ValueError unless the plunge limits lie inside ``(0, l]``; return self."""
         if self.plunge_upper > geometry.l * (1.0 + 1e-12):
             raise ValueError(
-                f"plunge_upper={self.plunge_upper!r} exceeds the link length l={geometry.l!r}"
+                f"plunge_upper={show(self.plunge_upper)} exceeds the link length l={show(geometry.l)}"
             )
         return self
 
@@ -267,9 +267,9 @@ def _as_poses(name: str, values: ArrayLike) -> NDArray[np.float64]:
 
 def _check_arm(arm: int, name: str = "arm") -> int:
     if isinstance(arm, bool) or not isinstance(arm, (int, np.integer)):
-        raise ValueError(f"{name} must be 1, 2 or 3, got {arm!r}")
+        raise ValueError(f"{name} must be 1, 2 or 3, got {show(arm)}")
     if not 1 <= int(arm) <= ARM_COUNT:
-        raise ValueError(f"{name} must be 1, 2 or 3, got {arm!r}")
+        raise ValueError(f"{name} must be 1, 2 or 3, got {show(arm)}")
     return int(arm) - 1
 
 
@@ -279,7 +279,7 @@ def _as_branches(branches: int | Sequence[int] | NDArray[np.int64]) -> NDArray[n
         array = np.full(ARM_COUNT, array)
     if array.shape[-1:] != (ARM_COUNT,) or not np.all(np.isin(array, (KNEE_OUT, KNEE_IN))):
         raise ValueError(
-            f"branches must be KNEE_OUT (0) or KNEE_IN (1), one per arm, got {branches!r}"
+            f"branches must be KNEE_OUT (0) or KNEE_IN (1), one per arm, got {show(branches)}"
         )
     return array.astype(np.int64)
 
@@ -379,7 +379,7 @@ def tilt_azimuth_from_direction(
     vector = _as_poses("direction", direction)
     norm = np.linalg.norm(vector, axis=-1)
     if np.any(norm == 0.0):
-        raise ValueError(f"direction must be non-zero, got {vector.tolist()!r}")
+        raise ValueError(f"direction must be non-zero, got {show(vector.tolist())}")
     horizontal = np.hypot(vector[..., 0], vector[..., 1])
     tilt = np.arctan2(horizontal, vector[..., 2])
     azimuth = np.arctan2(vector[..., 1], vector[..., 0])
@@ -684,7 +684,7 @@ def _check_pointing(pointing: ArrayLike) -> NDArray[np.float64]:
     tilt = pose[..., 0]
     if np.any(tilt < 0.0) or np.any(tilt > np.pi):
         bad = tilt[(tilt < 0.0) | (tilt > np.pi)]
-        raise ValueError(f"tilt must lie in [0, pi], got {bad.tolist()!r}")
+        raise ValueError(f"tilt must lie in [0, pi], got {show(bad.tolist())}")
     return pose
 
 
@@ -1248,7 +1248,7 @@ def _check_tpp(tpp: ArrayLike) -> NDArray[np.float64]:
     values = _as_poses("tpp", tpp)
     phi = values[..., 2]
     if np.any(np.abs(phi) > np.pi):
-        raise ValueError(f"phi must lie in [-pi, pi], got {phi[np.abs(phi) > np.pi].tolist()!r}")
+        raise ValueError(f"phi must lie in [-pi, pi], got {show(phi[np.abs(phi) > np.pi].tolist())}")
     return values
 
 
@@ -1733,10 +1733,10 @@ def constant_plunge_path(
         non-finite plunge.
     """
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 2:
-        raise ValueError(f"samples must be an integer >= 2, got {samples!r}")
+        raise ValueError(f"samples must be an integer >= 2, got {show(samples)}")
     plunge = float(plunge)
     if not np.isfinite(plunge):
-        raise ValueError(f"plunge must be finite, got {plunge!r}")
+        raise ValueError(f"plunge must be finite, got {show(plunge)}")
     a = _as_poses("start", start).reshape(3)
     e = _as_poses("end", end).reshape(3)
     norm_a, norm_e = np.linalg.norm(a), np.linalg.norm(e)

@@ -164,7 +164,7 @@ def order_by_joint_names(joint_names: Sequence[str]) -> np.ndarray:
     """
     names = list(joint_names)
     if len(names) != NUM_MOTORS or sorted(names) != sorted(JOINT_NAMES):
-        raise ValueError(f'joint_names = {names!r} must be the three names '
+        raise ValueError(f'joint_names = {validation.show(names)} must be the three names '
                          f'{list(JOINT_NAMES)} in any order')
     return np.array([names.index(name) for name in JOINT_NAMES], dtype=np.intp)
 
@@ -278,7 +278,7 @@ def make_trajectory(start_time: float, times: npt.ArrayLike, positions: npt.Arra
         above the limit.
     """
     if not math.isfinite(start_time):
-        raise ValueError(f'trajectory start time {start_time!r} is not finite')
+        raise ValueError(f'trajectory start time {validation.show(start_time)} is not finite')
     for name, value in (('times', times), ('positions', positions), ('velocities', velocities)):
         # Refuse an oversized payload before converting it (the conversion alone grows
         # with the message).
@@ -307,7 +307,7 @@ def make_trajectory(start_time: float, times: npt.ArrayLike, positions: npt.Arra
     finite_times = np.isfinite(times_array)
     if not finite_times.all():
         k = int(np.flatnonzero(~finite_times)[0])
-        raise ValueError(f'trajectory time_from_start of point {k} = {times_array[k]!r} is '
+        raise ValueError(f'trajectory time_from_start of point {k} = {validation.show(times_array[k])} is '
                          'not finite')
     if times_array[0] < 0.0:
         raise ValueError(f'trajectory time_from_start[0] = {times_array[0]} is negative')
@@ -442,7 +442,7 @@ class SetpointStream:
     @staticmethod
     def _checked_period(period: float) -> float:
         if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0.0):
-            raise ValueError(f'period = {period!r} must be a finite number of seconds > 0')
+            raise ValueError(f'period = {validation.show(period)} must be a finite number of seconds > 0')
         return float(period)
 
     # ---------------------------------------------------------------- properties
@@ -532,12 +532,12 @@ class SetpointStream:
             clipped to ``max_velocity``; 0 (at rest) by default.
         """
         if motor not in range(NUM_MOTORS):
-            raise ValueError(f'motor index {motor!r} is not 0, 1 or 2')
+            raise ValueError(f'motor index {validation.show(motor)} is not 0, 1 or 2')
         if not math.isfinite(measured):
-            raise ValueError(f'measured position {measured!r} of {JOINT_NAMES[motor]} '
+            raise ValueError(f'measured position {validation.show(measured)} of {JOINT_NAMES[motor]} '
                              'is not finite')
         if not math.isfinite(velocity):
-            raise ValueError(f'velocity {velocity!r} of {JOINT_NAMES[motor]} is not finite')
+            raise ValueError(f'velocity {validation.show(velocity)} of {JOINT_NAMES[motor]} is not finite')
         limit = float(self._limits.max_velocity[motor])
         self._position[motor] = measured
         self._velocity[motor] = min(max(float(velocity), -limit), limit)

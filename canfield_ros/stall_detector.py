@@ -63,7 +63,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from canfield_ros import canopen_protocol as cp
-from canfield_ros.validation import in_range
+from canfield_ros.validation import in_range, show
 
 __all__ = [
     "MOTOR_COUNT",
@@ -188,23 +188,23 @@ class StallThresholds:
                                                          low, high))
         if self.following_error_min_effort >= self.stall_effort:
             raise ValueError(
-                f"following_error_min_effort = {self.following_error_min_effort!r} N m must "
-                f"be below stall_effort = {self.stall_effort!r} N m")
+                f"following_error_min_effort = {show(self.following_error_min_effort)} N m must "
+                f"be below stall_effort = {show(self.stall_effort)} N m")
         if self.heartbeat_timeout < 2.0 * self.drive_heartbeat_period:
             raise ValueError(
-                f"heartbeat_timeout = {self.heartbeat_timeout!r} s must be at least twice the "
+                f"heartbeat_timeout = {show(self.heartbeat_timeout)} s must be at least twice the "
                 f"drives' heartbeat period drive_heartbeat_period = "
-                f"{self.drive_heartbeat_period!r} s (a heartbeat may come a period late)")
+                f"{show(self.drive_heartbeat_period)} s (a heartbeat may come a period late)")
         for name in ("following_error_timeout", "torque_timeout"):
             if getattr(self, name) < self.feedback_period - _TIME_EPSILON:
                 raise ValueError(
-                    f"{name} = {getattr(self, name)!r} s must be at least the bridge's "
-                    f"feedback_period = {self.feedback_period!r} s (evidence from a single "
+                    f"{name} = {show(getattr(self, name))} s must be at least the bridge's "
+                    f"feedback_period = {show(self.feedback_period)} s (evidence from a single "
                     "sample is no evidence)")
         if self.max_sample_gap < 2.0 * self.feedback_period:
             raise ValueError(
-                f"max_sample_gap = {self.max_sample_gap!r} s must be at least twice the "
-                f"bridge's feedback_period = {self.feedback_period!r} s (else every sample "
+                f"max_sample_gap = {show(self.max_sample_gap)} s must be at least twice the "
+                f"bridge's feedback_period = {show(self.feedback_period)} s (else every sample "
                 "restarts the evidence and no stall is ever seen)")
 
     @property
@@ -270,7 +270,7 @@ class FeedbackSample:
         """Validate shapes (ValueError naming the bad one); effort defaults to unknown."""
         time = float(time)
         if not math.isfinite(time):
-            raise ValueError(f"sample time = {time!r} must be finite")
+            raise ValueError(f"sample time = {show(time)} must be finite")
         return cls(time, _vector("position", position), _vector("velocity", velocity),
                    _vector("effort", np.full(MOTOR_COUNT, np.nan) if effort is None
                            else effort),
@@ -805,7 +805,7 @@ class StallDetector:
         motor = _check_motor(motor)
         time = float(time)
         if not math.isfinite(time):
-            raise ValueError(f"report time = {time!r} must be finite")
+            raise ValueError(f"report time = {show(time)} must be finite")
         track = self._tracks[motor - 1]
         track.report = report
         track.report_time = time
@@ -865,5 +865,5 @@ class StallDetector:
 def _check_motor(motor: int) -> int:
     if isinstance(motor, bool) or not isinstance(motor, (int, np.integer)) \
             or not 1 <= motor <= MOTOR_COUNT:
-        raise ValueError(f"motor = {motor!r} must be 1, 2 or 3")
+        raise ValueError(f"motor = {show(motor)} must be 1, 2 or 3")
     return int(motor)

@@ -40,7 +40,7 @@ from canfield_ros.kinematics import (
     mirror_normal,
     tilt_azimuth_from_direction,
 )
-from canfield_ros.validation import finite_array, integer_in_range
+from canfield_ros.validation import finite_array, integer_in_range, show
 
 __all__ = [
     "DirectionGrid",
@@ -123,10 +123,10 @@ def direction_grid(
     """
     for name, value in (("tilt_samples", tilt_samples), ("azimuth_samples", azimuth_samples)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+            raise ValueError(f"{name} must be an integer >= 1, got {show(value)}")
     max_tilt = float(max_tilt)
     if not 0.0 < max_tilt < np.pi:
-        raise ValueError(f"max_tilt must lie in (0, pi), got {max_tilt!r}")
+        raise ValueError(f"max_tilt must lie in (0, pi), got {show(max_tilt)}")
     tilt_edges = np.linspace(0.0, max_tilt, int(tilt_samples) + 1)
     tilt = 0.5 * (tilt_edges[:-1] + tilt_edges[1:])
     step = 2.0 * np.pi / int(azimuth_samples)
@@ -144,7 +144,7 @@ def direction_grid(
 
 def _check_tilt(tilt: NDArray[np.float64]) -> None:
     if np.any(tilt < 0.0) or np.any(tilt >= np.pi):
-        raise ValueError(f"tilt must lie in [0, pi), got {tilt[(tilt < 0) | (tilt >= np.pi)]!r}")
+        raise ValueError(f"tilt must lie in [0, pi), got {show(tilt[(tilt < 0) | (tilt >= np.pi)])}")
 
 
 def plunge_interval(
@@ -239,7 +239,7 @@ def nominal_workspace(
     else:
         value = float(plunge)
         if not np.isfinite(value):
-            raise ValueError(f"plunge must be finite, got {plunge!r}")
+            raise ValueError(f"plunge must be finite, got {show(plunge)}")
         with np.errstate(invalid="ignore"):
             reachable = (lower <= value) & (value <= upper)
         lower = np.where(reachable, value, np.nan)
@@ -307,7 +307,7 @@ def pointing_with_stuck_motor(
     index = _arm_index(stuck_motor, "stuck_motor")
     theta_k = float(stuck_angle)
     if not np.isfinite(theta_k):
-        raise ValueError(f"stuck_angle must be finite, got {stuck_angle!r}")
+        raise ValueError(f"stuck_angle must be finite, got {show(stuck_angle)}")
     tilt = finite_array("tilt", tilt)
     azimuth = finite_array("azimuth", azimuth)
     _check_tilt(tilt)
@@ -632,7 +632,7 @@ def phi_intervals(
     theta = float(theta)
     plunge = float(plunge)
     if not (np.isfinite(theta) and np.isfinite(plunge)):
-        raise ValueError(f"theta and plunge must be finite, got {theta!r}, {plunge!r}")
+        raise ValueError(f"theta and plunge must be finite, got {show(theta)}, {show(plunge)}")
     if not limits.plunge_lower <= plunge <= limits.plunge_upper:
         return []
     circle = arm_circle(geometry, index, np.asarray(theta), np.asarray(plunge))
@@ -743,7 +743,7 @@ def tpp_feasible_region(
     index = _arm_index(arm)
     for name, value in (("plunge_samples", plunge_samples), ("phi_samples", phi_samples)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+            raise ValueError(f"{name} must be an integer >= 1, got {show(value)}")
     plunge = np.linspace(limits.plunge_lower, limits.plunge_upper, int(plunge_samples))
     step = 2.0 * np.pi / int(phi_samples)
     phi = -np.pi + step * (np.arange(int(phi_samples)) + 0.5)

@@ -27,6 +27,7 @@ from visualization_msgs.msg import Marker
 
 from canfield_ros.kinematics import direction_from_tilt_azimuth
 from canfield_ros.workspace import NominalWorkspace, ReducedWorkspace, azimuth_extent
+from canfield_ros.validation import show
 
 __all__ = [
     "CLOUD_FIELDS",
@@ -176,7 +177,7 @@ def points_from_point_cloud(cloud: PointCloud2) -> NDArray[np.float64]:
         raise ValueError(f"PointCloud2 lacks the fields {missing}")
     for name in CLOUD_FIELDS:
         if offsets[name].datatype != PointField.FLOAT32:
-            raise ValueError(f"PointCloud2 field {name!r} has datatype "
+            raise ValueError(f"PointCloud2 field {show(name)} has datatype "
                              f"{offsets[name].datatype}, not FLOAT32")
     count = cloud.width * cloud.height
     dtype = np.dtype({"names": list(CLOUD_FIELDS), "formats": ["<f4"] * len(CLOUD_FIELDS),
@@ -214,7 +215,7 @@ def marker_from_points(points: NDArray[np.float64], frame_id: str, stamp: Time |
     if points.ndim != 2 or points.shape[1] < 3:
         raise ValueError(f"points must have shape (n, >=3), got {points.shape}")
     if not (math.isfinite(scale) and scale > 0):
-        raise ValueError(f"scale = {scale!r} must be > 0 m")
+        raise ValueError(f"scale = {show(scale)} must be > 0 m")
     marker = Marker()
     marker.header.frame_id = frame_id
     if stamp is not None:
