@@ -75,12 +75,13 @@ from typing import Any, Callable
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
-CONFIG = REPO / 'config'
-NAMESPACE = '/canfield'
+# The tests' harness: the same node processes, executor and process-group handling.
+sys.path.insert(0, str(REPO / 'test'))
+from harness import (MASTER_HEARTBEAT_TIMEOUT_MS, MODULES, NAMESPACE,  # noqa: E402,F401
+                     Spinner, drive_sim_overrides, node_command, start_logged_process,
+                     stop_process)
+
 JOINTS = ['theta1', 'theta2', 'theta3']
-MODULES = ('drive_sim', 'can_bridge', 'controller', 'fault_monitor')
-#: As test/test_system_multiprocess.py: the drives' consumer heartbeat time, ms.
-MASTER_HEARTBEAT_TIMEOUT_MS = 1000
 SYNC_COB_ID = 0x080
 SYNC_PERIOD = 0.01           # config/can_bridge.yaml sync_period
 MOTOR_LOWER, MOTOR_UPPER = 0.35, 3.05   # config/geometry.yaml motor_limits
@@ -132,37 +133,22 @@ class Processes:
         self.nodes: dict[str, subprocess.Popen] = {}
         self.helpers: dict[str, subprocess.Popen] = {}
         self.stopped_bridge = False
-        overrides = out / 'drive_sim_soak.yaml'
-        overrides.write_text(f'{NAMESPACE}/drive_sim:\n  ros__parameters:\n'
-                             '    publish_ground_truth: true\n')
-        self._drive_sim_overrides = overrides
+        self._drive_sim_overrides = drive_sim_overrides(out)
 
     def _env(self) -> dict[str, str]:
-        return dict(os.environ, PYTHONUNBUFFERED='1', ROS_LOG_DIR=str(self.out / 'ros_log'))
+        return {'ROS_LOG_DIR': str(self.out / 'ros_log')}
 
     def start_node(self, name: str) -> None:
-        command = [sys.executable, '-m', f'canfield_ros.{name}', '--ros-args']
-        for config in ('geometry.yaml', 'drives.yaml', 'can_bus.yaml', f'{name}.yaml'):
-            command += ['--params-file', str(CONFIG / config)]
-        if name == 'drive_sim':
-            command += ['--params-file', str(self._drive_sim_overrides)]
-        command += ['-p', 'can_interface:=udp_multicast', '-p', f'can_channel:={self.channel}',
-                    '-p', f'master_heartbeat_timeout_ms:={MASTER_HEARTBEAT_TIMEOUT_MS}']
-        log_path = self.out / f'{name}.log'
-        with open(log_path, 'a') as output:
-            process = subprocess.Popen(command, cwd=REPO, env=self._env(), stdout=output,
-                                       stderr=subprocess.STDOUT, text=True,
-                                       start_new_session=True)
-        process.log_path = log_path
-        self.nodes[name] = process
+        extra = [self._drive_sim_overrides] if name == 'drive_sim' else []
+        command = node_command(name, *extra, overrides=(
+            'can_interface:=udp_multicast', f'can_channel:={self.channel}',
+            f'master_heartbeat_timeout_ms:={MASTER_HEARTBEAT_TIMEOUT_MS}'))
+        self.nodes[name] = start_logged_process(command, self.out / f'{name}.log',
+                                                env=self._env(), own_group=True, append=True)
 
     def start_helper(self, name: str, command: list[str], **kwargs: Any) -> subprocess.Popen:
-        log_path = self.out / f'{name}.log'
-        with open(log_path, 'a') as output:
-            process = subprocess.Popen(command, cwd=REPO, env=self._env(), stdout=output,
-                                       stderr=subprocess.STDOUT, text=True,
-                                       start_new_session=True, **kwargs)
-        process.log_path = log_path
+        process = start_logged_process(command, self.out / f'{name}.log', env=self._env(),
+                                       own_group=True, append=True, **kwargs)
         self.helpers[name] = process
         return process
 
@@ -173,7 +159,7 @@ class Processes:
     def stop_helper(self, name: str) -> None:
         process = self.helpers.pop(name, None)
         if process is not None:
-            _end_group(process, signal.SIGKILL, 5.0)
+            stop_process(process, grace=5.0, first=signal.SIGKILL, then=())
 
     def stop_hogs(self) -> None:
         for name in [n for n in self.helpers if n.startswith('hog')]:
@@ -217,26 +203,7 @@ class Processes:
                 os.killpg(process.pid, signal.SIGCONT)   # never leave one stopped
             except ProcessLookupError:
                 pass
-            _end_group(process, signal.SIGINT, 10.0)
-
-
-def _end_group(process: subprocess.Popen, first: int, grace: float) -> None:
-    """Send ``first`` to the process group, SIGKILL the group after ``grace`` s."""
-    for sig, wait in ((first, grace), (signal.SIGKILL, 5.0)):
-        try:
-            os.killpg(process.pid, sig)
-        except ProcessLookupError:
-            break
-        try:
-            process.wait(timeout=wait)
-            break
-        except subprocess.TimeoutExpired:
-            continue
-    # The leader may have gone while others of its group live on: make sure.
-    try:
-        os.killpg(process.pid, signal.SIGKILL)
-    except ProcessLookupError:
-        pass
+            stop_process(process, grace=10.0)
 
 
 # ======================================================================================
@@ -378,36 +345,6 @@ class Probe:
     def drive_values(self) -> dict[int, dict[str, str]]:
         with self.lock:
             return {m: dict(v) for m, v in self.drives.items()}
-
-
-class Spinner:
-    """A MultiThreadedExecutor spun in a background thread (as the tests do)."""
-
-    def __init__(self, context) -> None:
-        from rclpy.executors import MultiThreadedExecutor
-        self.executor = MultiThreadedExecutor(num_threads=4, context=context)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, name='soak-executor', daemon=True)
-        self._nodes: list[Any] = []
-
-    def add(self, node):
-        self._nodes.append(node)
-        self.executor.add_node(node)
-        if not self._thread.is_alive():
-            self._thread.start()
-        return node
-
-    def _spin(self) -> None:
-        while not self._stop.is_set():
-            self.executor.spin_once(timeout_sec=0.05)
-
-    def shutdown(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=5.0)
-        self.executor.shutdown(timeout_sec=1.0)
-        for node in self._nodes:
-            node.destroy_node()
 
 
 class SyncRecorder:
@@ -1238,17 +1175,15 @@ def run_fault_monitor_bench(args: argparse.Namespace, processes: Processes | Non
     command += args.bench_args.split() if args.bench_args else []
     log(f'phase 4: {" ".join(command[1:])}')
     path = out / 'bench_fault_monitor.txt'
-    env = dict(os.environ, ROS_LOG_DIR=str(out / 'ros_log'))
     began = time.monotonic()
-    with open(path, 'w') as output:
-        process = subprocess.Popen(command, cwd=REPO, env=env, stdout=output,
-                                   stderr=subprocess.STDOUT, text=True, start_new_session=True)
-        try:
-            process.wait(timeout=args.bench_timeout)
-        except subprocess.TimeoutExpired:
-            log('phase 4: the benchmark ran out of time; stopped')
-        finally:
-            _end_group(process, signal.SIGINT, 10.0)
+    process = start_logged_process(command, path, env={'ROS_LOG_DIR': str(out / 'ros_log')},
+                                   own_group=True)
+    try:
+        process.wait(timeout=args.bench_timeout)
+    except subprocess.TimeoutExpired:
+        log('phase 4: the benchmark ran out of time; stopped')
+    finally:
+        stop_process(process, grace=10.0)
     text = path.read_text(errors='replace')
     result: dict[str, Any] = {'exit': process.returncode, 'seconds': time.monotonic() - began,
                               'output': str(path)}

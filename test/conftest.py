@@ -19,10 +19,11 @@ from __future__ import annotations
 import os
 import re
 import socket
-import time
-from typing import Callable, Iterator
+from typing import Any, Callable, Iterator
 
 import pytest
+
+import harness
 
 # hypothesis is in requirements.txt: without it the environment is broken (a failure).
 from hypothesis import HealthCheck, settings
@@ -118,37 +119,60 @@ def ros_executor(ros_context) -> Iterator['rclpy.executors.SingleThreadedExecuto
             node.destroy_node()
 
 
-def spin_executor_until(executor, predicate: Callable[[], bool], timeout: float,
-                        period: float = 0.05) -> bool:
-    """Spin ``executor`` until ``predicate()`` is true or ``timeout`` seconds pass.
-
-    Parameters
-    ----------
-    executor : rclpy.executors.Executor
-        Executor whose nodes' callbacks should run.
-    predicate : callable () -> bool
-        Checked before each spin; spinning stops as soon as it holds.
-    timeout : float
-        Wall-clock limit in seconds.
-    period : float
-        Longest single wait for work, in seconds.
-
-    Returns
-    -------
-    bool
-        The final value of ``predicate()`` (False means the timeout was reached).
-    """
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        remaining = deadline - time.monotonic()
-        if remaining <= 0:
-            return bool(predicate())
-        executor.spin_once(timeout_sec=min(period, remaining))
-    return True
+# The waits, service calls and processes every test shares (test/harness.py).
+spin_executor_until = harness.spin_until
 
 
 @pytest.fixture
 def spin_until() -> Callable[..., bool]:
     """``spin_until(executor, predicate, timeout, period=0.05) -> bool``; see
-    :func:`spin_executor_until`."""
-    return spin_executor_until
+    :func:`harness.spin_until`."""
+    return harness.spin_until
+
+
+@pytest.fixture
+def nodes(tmp_path) -> Iterator[harness.NodeProcesses]:
+    """The package's nodes as processes on a CAN channel of their own
+    (:class:`harness.NodeProcesses`); every one still running is stopped at the end, also
+    after a failure."""
+    processes = harness.NodeProcesses(tmp_path, harness.unique_channel('e2e'))
+    try:
+        yield processes
+    finally:
+        processes.stop_all()  # never leave a process behind
+
+
+@pytest.fixture
+def spinner(ros_context) -> Iterator[harness.Spinner]:
+    """A multi-threaded executor on ``ros_context`` spun in a background thread
+    (:class:`harness.Spinner`); its nodes are destroyed afterwards."""
+    spinner = harness.Spinner(ros_context)
+    try:
+        yield spinner
+    finally:
+        spinner.shutdown()
+
+
+@pytest.fixture
+def drive_simulator() -> Iterator[Callable[..., Any]]:
+    """Factory fixture: ``drive_simulator(config=None, start=True) -> (simulator, channel)``
+    makes a :class:`canfield_ros.drive_sim.DriveSimulator` on a python-can virtual bus of
+    its own channel and starts it (``start=False``: the caller starts it, e.g. once its
+    own bus listens for the boot-up frames); every one is stopped after the test."""
+    from canfield_ros.drive_sim import DriveSimulator
+
+    started = []
+
+    def make(config=None, start: bool = True):
+        channel = harness.unique_channel('drive-sim-test')
+        simulator = DriveSimulator(config, interface='virtual', channel=channel)
+        started.append(simulator)
+        if start:
+            simulator.start()
+        return simulator, channel
+
+    try:
+        yield make
+    finally:
+        for simulator in reversed(started):
+            simulator.stop()

@@ -12,6 +12,7 @@ import uuid
 import can
 import pytest
 
+import harness
 from canfield_ros import canopen_protocol as cp
 from canfield_ros.bridge_master import BridgeMaster, DriveConfig
 from canfield_ros.can_bus import (UDP_MULTICAST_PORT, FrameDispatcher, multicast_group_for,
@@ -29,15 +30,6 @@ def _garbage_socket() -> socket.socket:
     sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 1)
     sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
     return sock
-
-
-def _wait(predicate, timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.005)
-    return True
 
 
 def test_non_can_datagrams_and_fd_frames_are_counted_and_dropped():
@@ -122,7 +114,7 @@ def test_frames_the_kernel_drops_under_a_flood_are_counted():
         frame = can.Message(arbitration_id=0x181, data=bytes(8), is_extended_id=False)
         for _ in range(20_000):
             sender.send(frame)
-        assert _wait(lambda: (receiver.dropped_datagrams() or 0) > 0, 2.0)
+        harness.wait_for(lambda: (receiver.dropped_datagrams() or 0) > 0, 2.0, 'a dropped datagram')
         counts = FrameDispatcher(receiver).counts()
         assert counts['rx_overflow'] == receiver.dropped_datagrams() > 0
     finally:

@@ -27,6 +27,7 @@ from can.interfaces.virtual import VirtualBus
 import numpy as np
 import pytest
 
+import harness as shared  # the module; 'harness' is this file's fixture
 from canfield_ros import canopen_protocol as cp
 from canfield_ros.config import load_parameters
 
@@ -418,24 +419,10 @@ class Harness:
 
     # -- helpers ---------------------------------------------------------------------
     def wait_for(self, predicate: Callable[[], bool], timeout: float, what: str = '') -> None:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return
-            time.sleep(0.02)
-        assert predicate(), f'timed out after {timeout} s waiting for {what or predicate}'
+        shared.wait_for(predicate, timeout, what or str(predicate), period=0.02)
 
     def call(self, name: str, timeout: float = 5.0) -> Any:
-        from std_srvs.srv import Trigger
-
-        client = self.clients[name]
-        assert client.wait_for_service(timeout_sec=5.0), f'service {name} not available'
-        future = client.call_async(Trigger.Request())
-        deadline = time.monotonic() + timeout
-        while not future.done() and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert future.done(), f'service {name} did not answer in {timeout} s'
-        return future.result()
+        return shared.call_service(None, self.clients[name], timeout=timeout, period=0.01)
 
     def status(self, key: str) -> Any:
         with self.lock:

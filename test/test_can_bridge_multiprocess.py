@@ -8,20 +8,17 @@ network namespace (see conftest.py).
 """
 from __future__ import annotations
 
-import os
-import signal
 import subprocess
 import sys
 import threading
-import time
 import uuid
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-REPO = Path(__file__).resolve().parent.parent
-CONFIG = REPO / 'config'
+import harness
+from harness import CONFIG
 JOINTS = ['theta1', 'theta2', 'theta3']
 
 
@@ -36,25 +33,13 @@ def start(module: str, node: str, channel: str, tmp_path: Path, files: list[str]
     for name in files:
         command += ['--params-file', str(CONFIG / name)]
     command += ['--params-file', str(overrides)]
-    env = dict(os.environ, ROS_LOG_DIR=str(tmp_path / 'ros_log'), PYTHONUNBUFFERED='1')
-    # Output to a file, not a pipe: a full pipe would block the process.
-    log = open(tmp_path / f'{node}.log', 'w')
-    process = subprocess.Popen(command, cwd=REPO, env=env, stdout=log,
-                               stderr=subprocess.STDOUT, text=True)
-    process.log_path = tmp_path / f'{node}.log'
-    log.close()
-    return process
+    return harness.start_logged_process(command, tmp_path / f'{node}.log',
+                                        env={'ROS_LOG_DIR': str(tmp_path / 'ros_log')})
 
 
 def stop(process: subprocess.Popen) -> tuple[int, str]:
-    if process.poll() is None:
-        process.send_signal(signal.SIGINT)
-    try:
-        process.wait(timeout=10)
-    except subprocess.TimeoutExpired:
-        process.kill()
-        process.wait()
-    return process.returncode, process.log_path.read_text()
+    """SIGINT, SIGKILL after 10 s; the exit code and the output."""
+    return harness.stop_process(process, grace=10.0), harness.process_output(process)
 
 
 @pytest.mark.netns
@@ -96,12 +81,7 @@ def test_bridge_and_simulator_in_separate_processes(ros_context, tmp_path):
         ('power_cycle_motor2', 'drive_sim/power_cycle_motor2'))}
 
     def spin_until(predicate, timeout):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return True
-            executor.spin_once(timeout_sec=0.02)
-        return predicate()
+        return harness.spin_until(executor, predicate, timeout, period=0.02)
 
     def measured():
         with lock:
@@ -114,10 +94,7 @@ def test_bridge_and_simulator_in_separate_processes(ros_context, tmp_path):
         return None if status is None else status.level[0]
 
     def call(client, request):
-        assert client.wait_for_service(timeout_sec=10.0), client.srv_name
-        future = client.call_async(request)
-        assert spin_until(future.done, 10.0), f'no answer from {client.srv_name}'
-        return future.result()
+        return harness.call_service(executor, client, request, timeout=10.0)
 
     def message(motor):
         with lock:

@@ -14,6 +14,7 @@ import time
 import numpy as np
 import pytest
 
+import harness
 import rclpy  # noqa: E402  (a dependency: missing, the environment is broken, a failure)
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue  # noqa: E402
 from geometry_msgs.msg import PoseStamped, Vector3Stamped  # noqa: E402
@@ -134,11 +135,7 @@ def system(ros_context, ros_executor, spin_until):
         return spin_until(ros_executor, predicate, timeout, period=0.01)
 
     def call(name: str) -> Trigger.Response:
-        client = probe.clients_[name]
-        assert client.wait_for_service(timeout_sec=5.0)
-        future = client.call_async(Trigger.Request())
-        assert spin(future.done)
-        return future.result()
+        return harness.call_service(ros_executor, probe.clients_[name], timeout=5.0, period=0.01)
 
     def connected():
         return (probe.count_subscribers(f"{NAMESPACE}/command/pointing") > 0

@@ -17,12 +17,12 @@ import struct
 import subprocess
 import sys
 import time
-import uuid
 from pathlib import Path
 
 import can
 import pytest
 
+import harness
 from canfield_ros import canopen_protocol as cp
 from canfield_ros import drive_description as dd
 from canfield_ros.can_bus import FrameDispatcher, multicast_group_for, open_bus
@@ -48,7 +48,7 @@ def boot_settings(units: cp.MotorUnits = UNITS, **overrides) -> dd.BootSettings:
 
 
 def unique_channel() -> str:
-    return f'drive-sim-test-{os.getpid()}-{uuid.uuid4().hex[:8]}'
+    return harness.unique_channel('drive-sim-test')
 
 
 class TestMaster:
@@ -131,15 +131,13 @@ class TestMaster:
 
 
 @pytest.fixture
-def virtual_pair():
-    channel = unique_channel()
+def virtual_pair(drive_simulator):
+    simulator, channel = drive_simulator(start=False)
     master = TestMaster(open_bus('virtual', channel))
-    simulator = DriveSimulator(interface='virtual', channel=channel)
-    simulator.start()
+    simulator.start()  # once the master hears the boot-up frames
     try:
         yield master, simulator
     finally:
-        simulator.stop()
         master.close()
 
 

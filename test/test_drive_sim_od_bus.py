@@ -8,7 +8,6 @@ import os
 import subprocess
 import sys
 import time
-import uuid
 from pathlib import Path
 
 import canopen
@@ -16,27 +15,20 @@ import pytest
 
 from canfield_ros import canopen_protocol as cp
 from canfield_ros import drive_description as dd
-from canfield_ros.drive_sim import DriveSimulator, DriveSimulatorConfig
+from canfield_ros.drive_sim import DriveSimulatorConfig
 
 REPO = Path(__file__).resolve().parent.parent
 
 
-def unique_channel() -> str:
-    return f'drive-sim-od-{os.getpid()}-{uuid.uuid4().hex[:8]}'
-
-
 @pytest.fixture
-def network_and_simulator():
-    channel = unique_channel()
-    simulator = DriveSimulator(DriveSimulatorConfig(home_switch_angles=(2.1, 2.2, 2.3)),
-                               interface='virtual', channel=channel).start()
+def network_and_simulator(drive_simulator):
+    simulator, channel = drive_simulator(DriveSimulatorConfig(home_switch_angles=(2.1, 2.2, 2.3)))
     network = canopen.Network()
     network.connect(interface='virtual', channel=channel)
     try:
         yield network, simulator
     finally:
         network.disconnect()
-        simulator.stop()
 
 
 def test_canopen_sdo_client_against_the_simulator(network_and_simulator):

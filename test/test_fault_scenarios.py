@@ -17,12 +17,12 @@ from __future__ import annotations
 import math
 import threading
 import time
-import uuid
 from typing import Any, Callable
 
 import numpy as np
 import pytest
 
+import harness
 from canfield_ros.config import load_geometry_and_limits
 
 JOINTS = ['theta1', 'theta2', 'theta3']
@@ -35,7 +35,6 @@ class Scenario:
     def __init__(self, context: Any, bridge_overrides: dict[str, Any] | None = None) -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticStatus
-        from rclpy.executors import MultiThreadedExecutor
         from rclpy.parameter import Parameter
         from sensor_msgs.msg import JointState, PointCloud2
         from std_srvs.srv import Trigger
@@ -45,7 +44,7 @@ class Scenario:
         from canfield_ros.fault_monitor import FaultMonitorNode
         from canfield_ros.qos import LATCHED_QOS
 
-        self.channel = f'fault-{uuid.uuid4().hex[:10]}'
+        self.channel = harness.unique_channel('fault')
         self.sim = DriveSimulator(interface='virtual', channel=self.channel).start()
         overrides = {'can_interface': 'virtual', 'can_channel': self.channel,
                      **(bridge_overrides or {})}
@@ -66,24 +65,13 @@ class Scenario:
         self.clients = {name: self.probe.create_client(Trigger, service) for name, service in (
             ('enable', 'can_bridge/enable'), ('halt', 'can_bridge/halt'),
             ('recover', 'can_bridge/recover'), ('clear_fault', 'clear_fault'))}
-        self.executor = MultiThreadedExecutor(num_threads=4, context=context)
+        self.spinner = harness.Spinner(context)
         for node in (self.bridge, self.monitor, self.probe):
-            self.executor.add_node(node)
-        self.spinning = True
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
+            self.spinner.add(node)
         self.wait_for(lambda: self.faults and self.clouds, 5.0, 'the nominal workspace')
 
-    def _spin(self) -> None:
-        while self.spinning:
-            self.executor.spin_once(timeout_sec=0.05)
-
     def close(self) -> None:
-        self.spinning = False  # stop spinning before the executor goes away
-        self.thread.join(timeout=2.0)
-        self.executor.shutdown(timeout_sec=2.0)
-        for node in (self.probe, self.monitor, self.bridge):
-            node.destroy_node()
+        self.spinner.shutdown()  # stops spinning before the executor and the nodes go
         self.sim.stop()
 
     def _record(self, bucket: list) -> Callable[[Any], None]:
@@ -94,26 +82,14 @@ class Scenario:
 
     # -- helpers ---------------------------------------------------------------------
     def wait_for(self, predicate: Callable[[], Any], timeout: float, what: str) -> None:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
+        """:func:`harness.wait_for`, the predicate read under the recording lock."""
+        def locked() -> Any:
             with self.lock:
-                if predicate():
-                    return
-            time.sleep(0.005)
-        with self.lock:
-            assert predicate(), f'timed out after {timeout} s waiting for {what}'
+                return predicate()
+        harness.wait_for(locked, timeout, what)
 
     def call(self, name: str, timeout: float = 5.0) -> Any:
-        from std_srvs.srv import Trigger
-
-        client = self.clients[name]
-        assert client.wait_for_service(timeout_sec=5.0), f'service {name} not available'
-        future = client.call_async(Trigger.Request())
-        deadline = time.monotonic() + timeout
-        while not future.done() and time.monotonic() < deadline:
-            time.sleep(0.005)
-        assert future.done(), f'service {name} did not answer in {timeout} s'
-        return future.result()
+        return harness.call_service(None, self.clients[name], timeout=timeout, period=0.005)
 
     def enable(self) -> None:
         response = self.call('enable')
@@ -164,6 +140,15 @@ def reduced_points(motor: int, angle: float) -> np.ndarray:
     geometry, limits = load_geometry_and_limits()
     return workspace_points(reduced_workspace(geometry, limits, motor, angle,
                                               direction_grid(45, 180)))
+
+
+def nominal_points() -> np.ndarray:
+    """The nominal workspace cloud the core computes on the monitor's grid (the defaults)."""
+    from canfield_ros.workspace import direction_grid, nominal_workspace
+    from canfield_ros.workspace_msgs import workspace_points
+
+    geometry, limits = load_geometry_and_limits()
+    return workspace_points(nominal_workspace(geometry, limits, direction_grid(45, 180)))
 
 
 def check_fault_and_workspace(scenario: Scenario, motor: int, angle: float) -> dict[str, str]:
@@ -304,7 +289,7 @@ def test_clear_fault_only_after_the_drive_recovered(scenario):
         assert time.monotonic() < deadline, response.message
         time.sleep(0.05)
     scenario.wait_for(lambda: scenario.level() == DiagnosticStatus.OK[0], 2.0, 'fault OK')
-    nominal = scenario.monitor._nominal_points
+    nominal = nominal_points()
     scenario.wait_for(lambda: scenario.clouds[-1][1].width == nominal.shape[0], 2.0,
                       'the nominal workspace')
     np.testing.assert_allclose(points_from_point_cloud(scenario.clouds[-1][1]), nominal,

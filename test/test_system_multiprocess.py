@@ -17,18 +17,16 @@ no traceback. Runs only inside the private network namespace (see conftest.py)::
 from __future__ import annotations
 
 import math
-import os
-import signal
-import subprocess
-import sys
 import threading
 import time
-import uuid
-from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 import pytest
+
+import harness
+from harness import (MODULES, NAMESPACE, NodeProcesses, Spinner, graph_has, wait_for,  # noqa: F401
+                     wait_for_services)
 
 # Five Python processes share two cores here, and no rerun covers for that. The two
 # flakes once absorbed by reruns had causes, fixed since (issue 11): the pybind11
@@ -39,9 +37,6 @@ import pytest
 # lost heartbeat is a drive fault, not a stuck motor).
 pytestmark = [pytest.mark.ros]
 
-REPO = Path(__file__).resolve().parent.parent
-CONFIG = REPO / 'config'
-NAMESPACE = '/canfield'
 JOINTS = ['theta1', 'theta2', 'theta3']
 #: One encoder count of the configured drives (2^20 counts/rev, gear 100), rad.
 COUNT = 2 * math.pi / (1048576 * 100.0)
@@ -49,160 +44,11 @@ COUNT = 2 * math.pi / (1048576 * 100.0)
 FEW_COUNTS = 5 * COUNT
 #: How far the joint may settle from where it stood across a bridge restart, rad.
 RESUME_TOLERANCE = FEW_COUNTS  # the re-enabled drive settles where it stood
-#: The drives' consumer heartbeat time here, ms (config/drives.yaml: 1000). On a loaded
-#: 2-core machine the bridge's SYNC/heartbeat thread was seen stalled for 334 ms while
-#: other node processes started, which faults the drives before a test begins; the
-#: mechanism is the same with a longer time.
-MASTER_HEARTBEAT_TIMEOUT_MS = 1000
-MODULES = ('drive_sim', 'can_bridge', 'controller', 'fault_monitor')
-
-
-# ======================================================================================
-# Processes
-# ======================================================================================
-class NodeProcesses:
-    """Starts node processes on one CAN channel; stops every one of them at the end."""
-
-    def __init__(self, tmp_path: Path, channel: str) -> None:
-        self.tmp_path = tmp_path
-        self.channel = channel
-        self.running: dict[str, subprocess.Popen] = {}
-        self.finished: list[tuple[str, int, str, bool]] = []  # name, code, log, killed
-        self._starts = 0
-        overrides = tmp_path / 'drive_sim_test.yaml'
-        # The injector needs the ground truth (on in config/drive_sim.yaml; read-only, so
-        # set at start). The node's own section: a wildcard '-p' would lose against the
-        # config file's. The rate stays at 50 Hz: more would load the simulator, whose
-        # timing matters most, on 2 cores.
-        overrides.write_text(f'{NAMESPACE}/drive_sim:\n  ros__parameters:\n'
-                             '    publish_ground_truth: true\n')
-        self._drive_sim_overrides = overrides
-
-    def start(self, *names: str) -> None:
-        """Start these nodes (in parallel: Popen does not wait for them)."""
-        for name in names:
-            assert name in MODULES and name not in self.running, name
-            command = [sys.executable, '-m', f'canfield_ros.{name}', '--ros-args']
-            for config in ('geometry.yaml', 'drives.yaml', 'can_bus.yaml', f'{name}.yaml'):
-                command += ['--params-file', str(CONFIG / config)]
-            if name == 'drive_sim':
-                command += ['--params-file', str(self._drive_sim_overrides)]
-            # Wildcard overrides after the files: the bus is only in can_bus.yaml's '/**'.
-            command += ['-p', 'can_interface:=udp_multicast', '-p', f'can_channel:={self.channel}',
-                        '-p', f'master_heartbeat_timeout_ms:={MASTER_HEARTBEAT_TIMEOUT_MS}']
-            self._starts += 1
-            log_path = self.tmp_path / f'{self._starts:02d}-{name}.log'
-            env = dict(os.environ, PYTHONUNBUFFERED='1',
-                       ROS_LOG_DIR=str(self.tmp_path / 'ros_log'))
-            # Output to a file, not a pipe: a full pipe would block the process.
-            with open(log_path, 'w') as log:
-                process = subprocess.Popen(command, cwd=REPO, env=env, stdout=log,
-                                           stderr=subprocess.STDOUT, text=True)
-            process.log_path = log_path
-            self.running[name] = process
-
-    def log(self, name: str) -> str:
-        process = self.running.get(name)
-        return process.log_path.read_text() if process is not None else ''
-
-    def check_alive(self) -> None:
-        """Fail at once (with its output) if a node process died on its own."""
-        for name, process in self.running.items():
-            if process.poll() is not None:
-                raise AssertionError(f'{name} exited with {process.returncode}:\n'
-                                     f'{process.log_path.read_text()[-4000:]}')
-
-    def kill(self, name: str) -> None:
-        """Crash a node: SIGKILL, no clean-up."""
-        process = self.running.pop(name)
-        process.kill()
-        process.wait(timeout=10)
-        self.finished.append((name, process.returncode, process.log_path.read_text(), True))
-
-    def stop(self, name: str) -> tuple[int, str]:
-        """SIGINT, wait (SIGKILL after 10 s); returns the exit code and the output."""
-        process = self.running.pop(name)
-        if process.poll() is None:
-            process.send_signal(signal.SIGINT)
-        try:
-            process.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
-        output = process.log_path.read_text()
-        self.finished.append((name, process.returncode, output, False))
-        return process.returncode, output
-
-    def stop_all(self) -> None:
-        """Stop the users of the bus first, the bridge (it disables the drives), the
-        simulator last."""
-        for name in ('controller', 'fault_monitor', 'can_bridge', 'drive_sim'):
-            if name in self.running:
-                self.stop(name)
-
-    def assert_clean_exits(self) -> None:
-        for name, code, output, killed in self.finished:
-            if killed:
-                assert code == -signal.SIGKILL, (name, code)
-                continue
-            assert code == 0, f'{name} exited with {code}:\n{output[-4000:]}'
-            assert 'Traceback' not in output, f'{name}:\n{output[-4000:]}'
-
-
-@pytest.fixture
-def nodes(tmp_path):
-    processes = NodeProcesses(tmp_path, f'e2e-{uuid.uuid4().hex[:12]}')
-    try:
-        yield processes
-    finally:
-        processes.stop_all()  # also after a failure: never leave a process behind
 
 
 # ======================================================================================
 # The test process's ROS side
 # ======================================================================================
-class Spinner:
-    """A MultiThreadedExecutor spun in a background thread (ScenarioClient.call and the
-    injector wait on futures, so something else must spin)."""
-
-    def __init__(self, context) -> None:
-        from rclpy.executors import MultiThreadedExecutor
-        self.executor = MultiThreadedExecutor(num_threads=4, context=context)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, name='test-executor', daemon=True)
-        self._nodes: list[Any] = []
-
-    def add(self, node):
-        self._nodes.append(node)
-        self.executor.add_node(node)
-        if not self._thread.is_alive():
-            self._thread.start()
-        return node
-
-    def _spin(self) -> None:
-        # spin_once in a loop, not spin(): shutdown() must not pull the executor's guard
-        # condition from under a running wait.
-        while not self._stop.is_set():
-            self.executor.spin_once(timeout_sec=0.05)
-
-    def shutdown(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=5.0)
-        self.executor.shutdown(timeout_sec=1.0)
-        for node in self._nodes:
-            node.destroy_node()
-
-
-@pytest.fixture
-def spinner(ros_context):
-    spinner = Spinner(ros_context)
-    try:
-        yield spinner
-    finally:
-        spinner.shutdown()
-
-
 class Probe:
     """Records what the system publishes, with the monotonic time of arrival."""
 
@@ -293,34 +139,6 @@ class Probe:
         return pairs
 
 
-def wait_for(predicate: Callable[[], bool], timeout: float, what: str,
-             nodes: NodeProcesses | None = None, period: float = 0.005) -> float:
-    """Wait until ``predicate()``; returns the monotonic time it held. Fails (with the
-    output of a node process that died meanwhile) on the time-out."""
-    deadline = time.monotonic() + timeout
-    while True:
-        if predicate():
-            return time.monotonic()
-        if nodes is not None:
-            nodes.check_alive()
-        if time.monotonic() > deadline:
-            raise AssertionError(f'timed out after {timeout} s waiting for {what}')
-        time.sleep(period)
-
-
-def wait_for_services(node, names: list[str], nodes: NodeProcesses, timeout: float = 20.0
-                      ) -> None:
-    """Wait until every (Trigger) service is up: the node processes are ready."""
-    from std_srvs.srv import Trigger
-    clients = [node.create_client(Trigger, name) for name in names]
-    try:
-        wait_for(lambda: all(c.service_is_ready() for c in clients), timeout,
-                 f'the services {names}', nodes, period=0.05)
-    finally:
-        for client in clients:
-            node.destroy_client(client)
-
-
 def start_system(nodes: NodeProcesses, spinner: Spinner, context, names: tuple[str, ...],
                  probe_topics: tuple[str, ...] | None = None):
     """Start ``names`` as processes, wait until they serve; returns (client, probe)."""
@@ -335,21 +153,21 @@ def start_system(nodes: NodeProcesses, spinner: Spinner, context, names: tuple[s
     client = spinner.add(ScenarioClient(namespace=NAMESPACE, context=context))
     probe = Probe(context, topics=probe_topics)
     spinner.add(probe.node)
-    wait_for_services(probe.node, [f'{NAMESPACE}/{ready[n]}' for n in first], nodes)
+    wait_for_services(probe.node, [f'{NAMESPACE}/{ready[n]}' for n in first], nodes.check_alive)
     if 'can_bridge' in names:
         nodes.start('can_bridge')
-        wait_for_services(probe.node, [f'{NAMESPACE}/{ready["can_bridge"]}'], nodes)
+        wait_for_services(probe.node, [f'{NAMESPACE}/{ready["can_bridge"]}'], nodes.check_alive)
     if 'can_bridge' in names:
         wait_for(lambda: client.latest_joints() is not None
                  and all(math.isfinite(v) for v in client.latest_joints()),
-                 10.0, 'joint_states from the bridge', nodes)
+                 10.0, 'joint_states from the bridge', nodes.check_alive)
     if 'drive_sim' in names and 'drive_sim/ground_truth' in probe.topics:
-        wait_for(lambda: np.all(np.isfinite(probe.truth())), 10.0, 'the ground truth', nodes)
+        wait_for(lambda: np.all(np.isfinite(probe.truth())), 10.0, 'the ground truth', nodes.check_alive)
     if 'controller' in names and 'can_bridge' in names:
         # The controller hears the bridge (state/pointing follows joint_states); DDS
         # discovery between two processes can take a few seconds (announcement period).
         wait_for(lambda: bool(client.pointing_log), 15.0,
-                 'the controller to hear the bridge', nodes, period=0.02)
+                 'the controller to hear the bridge', nodes.check_alive, period=0.02)
     # Services up does not mean every topic has matched: wait for the command paths
     # (topic, subscribing node, publishing node in another process or None).
     paths = []
@@ -360,17 +178,8 @@ def start_system(nodes: NodeProcesses, spinner: Spinner, context, names: tuple[s
                       'controller' if 'controller' in names else None))
     for topic, subscriber, publisher in paths:
         wait_for(lambda: graph_has(probe.node, f'{NAMESPACE}/{topic}', subscriber, publisher),
-                 10.0, f'{subscriber} on {topic}', nodes, period=0.05)
+                 10.0, f'{subscriber} on {topic}', nodes.check_alive, period=0.05)
     return client, probe
-
-
-def graph_has(node, topic: str, subscriber: str, publisher: str | None) -> bool:
-    """Whether ``subscriber`` subscribes to ``topic`` (and ``publisher`` publishes it)."""
-    subscribed = any(info.node_name == subscriber
-                     for info in node.get_subscriptions_info_by_topic(topic))
-    published = publisher is None or any(info.node_name == publisher
-                                         for info in node.get_publishers_info_by_topic(topic))
-    return subscribed and published
 
 
 def enable(client, controller: bool = True) -> None:
@@ -447,35 +256,35 @@ def test_killed_bridge_stops_the_drives_and_a_new_bridge_resumes(nodes, spinner,
     status = client.wait_status()
     assert status['result'] == 'accepted', status
     # Mid-motion: moving fast, and still well away (> max_tracking_error) from the target.
-    wait_for(lambda: np.max(np.abs(probe.truth() - start)) > 0.1, 5.0, 'the slew', nodes)
+    wait_for(lambda: np.max(np.abs(probe.truth() - start)) > 0.1, 5.0, 'the slew', nodes.check_alive)
     nodes.kill('can_bridge')
     killed_at = time.monotonic()
     moving = probe.latest('drive_sim/ground_truth')
     assert np.max(np.abs(moving.velocity)) > 0.2, 'killed the bridge at rest'
     at_kill = np.array(moving.position)
 
-    stopped_at = wait_for(probe.truth_still, 3.0 + MASTER_HEARTBEAT_TIMEOUT_MS / 1000.0,
-                          'the drives to stop', nodes)
-    assert stopped_at - killed_at < 1.5 + MASTER_HEARTBEAT_TIMEOUT_MS / 1000.0
+    stopped_at = wait_for(probe.truth_still, 3.0 + harness.MASTER_HEARTBEAT_TIMEOUT_MS / 1000.0,
+                          'the drives to stop', nodes.check_alive)
+    assert stopped_at - killed_at < 1.5 + harness.MASTER_HEARTBEAT_TIMEOUT_MS / 1000.0
     held = probe.truth()
     # They stop about where the bridge died (the last target it sent leads the motion by
     # the tracking lag, and the kill follows the observation by some ms), short of the goal.
     assert np.max(np.abs(held - at_kill)) < 0.25, (held, at_kill)
     assert np.min(np.abs(held - target)) > 0.1, 'the slew went on without the bridge'
     # The drives fault on the lost master heartbeat and hold their position.
-    time.sleep(MASTER_HEARTBEAT_TIMEOUT_MS / 1000.0)
+    time.sleep(harness.MASTER_HEARTBEAT_TIMEOUT_MS / 1000.0)
     assert probe.truth_still(window=0.5)
     np.testing.assert_allclose(probe.truth(), held, rtol=0, atol=1e-9)
 
     restarted_at = time.monotonic()
     nodes.start('can_bridge')
-    wait_for_services(probe.node, [f'{NAMESPACE}/can_bridge/recover'], nodes)
+    wait_for_services(probe.node, [f'{NAMESPACE}/can_bridge/recover'], nodes.check_alive)
 
     def all_faulted() -> bool:
         statuses = probe.drive_statuses(restarted_at)
         return len(statuses) == 3 and all(s['CiA 402 state'] == 'FAULT'
                                           for s in statuses.values())
-    wait_for(all_faulted, 5.0, 'the new bridge to see the drives in FAULT', nodes)
+    wait_for(all_faulted, 5.0, 'the new bridge to see the drives in FAULT', nodes.check_alive)
     np.testing.assert_allclose(probe.truth(), held, rtol=0, atol=1e-9)
 
     recover_at = time.monotonic()
@@ -487,7 +296,7 @@ def test_killed_bridge_stops_the_drives_and_a_new_bridge_resumes(nodes, spinner,
         return len(statuses) == 3 and all(s['CiA 402 state'] == 'OPERATION_ENABLED'
                                           and s['level'] == 0 for s in statuses.values())
     try:
-        wait_for(all_enabled, 3.0, 'the drives enabled and OK', nodes)
+        wait_for(all_enabled, 3.0, 'the drives enabled and OK', nodes.check_alive)
     except AssertionError as error:
         raise AssertionError(f'{error}: {probe.drive_statuses(recovered_at)}') from None
     time.sleep(0.3)  # some cycles streamed with the drives enabled
@@ -507,13 +316,13 @@ def test_killed_bridge_stops_the_drives_and_a_new_bridge_resumes(nodes, spinner,
     # The controller, alive all along, resumes from the measured position too, once it
     # hears the new bridge (its state/pointing follows joint_states).
     wait_for(lambda: client.pointing_log and client.pointing_log[-1][0] > recover_at,
-             10.0, 'the controller to hear the new bridge', nodes)
+             10.0, 'the controller to hear the new bridge', nodes.check_alive)
     resume_at = time.monotonic()
     home = np.array([2.0, 2.0, 2.0])
     client.command('base_angles', home)
     status = client.wait_status()
     assert status['result'] == 'accepted', status
-    wait_for(lambda: np.allclose(probe.truth(), home, atol=1e-4), 5.0, 'the new target', nodes)
+    wait_for(lambda: np.allclose(probe.truth(), home, atol=1e-4), 5.0, 'the new target', nodes.check_alive)
     # From the last setpoint before the command on: the first one after it may already
     # carry the first step toward home (the command and the SYNC race), so it is the steps
     # that must stay under the velocity limit, starting where the joint was held.
@@ -547,19 +356,19 @@ def test_killed_controller_leaves_the_bridge_holding(nodes, spinner, ros_context
     wait_for(lambda: probe.since('joint_trajectory', sent_at), 2.0, 'the trajectory')
     last_point = np.array(probe.since('joint_trajectory', sent_at)[-1][1].points[-1].positions)
     np.testing.assert_allclose(last_point, target, atol=1e-9)
-    wait_for(lambda: np.max(np.abs(probe.truth() - start)) > 0.15, 5.0, 'the slew', nodes)
+    wait_for(lambda: np.max(np.abs(probe.truth() - start)) > 0.15, 5.0, 'the slew', nodes.check_alive)
     nodes.kill('controller')
     killed_at = time.monotonic()
     assert not np.allclose(probe.truth(), target, atol=1e-3), 'killed the controller at rest'
 
-    wait_for(lambda: probe.truth_still(tolerance=1e-7), 5.0, 'the joint to settle', nodes)
+    wait_for(lambda: probe.truth_still(tolerance=1e-7), 5.0, 'the joint to settle', nodes.check_alive)
     observed_from = time.monotonic()
     # At least 1 s of the bridge's stream and 31 samples of each (a loaded test process
     # receives fewer than the 100 Hz published: sensor-data QoS drops, which is fine).
     wait_for(lambda: time.monotonic() - observed_from >= 1.0
              and len(probe.since('joint_setpoints', observed_from)) > 30
              and len(probe.since('drive_sim/ground_truth', observed_from)) > 30,
-             20.0, 'the held setpoints and ground truth', nodes)
+             20.0, 'the held setpoints and ground truth', nodes.check_alive)
     setpoints = np.array([m.position for _, m in probe.since('joint_setpoints', observed_from)])
     truths = np.array([m.position for _, m in probe.since('drive_sim/ground_truth',
                                                           observed_from)])
@@ -598,7 +407,7 @@ def test_restarted_fault_monitor_republishes_fault_and_workspace(nodes, spinner,
     trajectories = client.create_publisher(JointTrajectory, 'joint_trajectory', 10)
     trajectories.publish(JointTrajectory(joint_names=JOINTS, points=[JointTrajectoryPoint(
         positions=[2.0, 2.0, 2.6], time_from_start=Duration(sec=1))]))
-    wait_for(lambda: injector.blocked(3), 5.0, 'the jam', nodes)
+    wait_for(lambda: injector.blocked(3), 5.0, 'the jam', nodes.check_alive)
 
     def fault_of(status) -> tuple[int, str, float]:
         values = {kv.key: kv.value for kv in status.values}
@@ -606,12 +415,12 @@ def test_restarted_fault_monitor_republishes_fault_and_workspace(nodes, spinner,
         return level, values['motor'], float(values['stuck_angle'] or 'nan')
 
     wait_for(lambda: fault_of(probe.latest('fault'))[0] == DiagnosticStatus.ERROR[0], 3.0,
-             'the first monitor to detect the stall', nodes)
+             'the first monitor to detect the stall', nodes.check_alive)
     _, motor, stuck_angle = fault_of(probe.latest('fault'))
     assert motor == '3' and abs(stuck_angle - jam) <= FEW_COUNTS
     # The monitor publishes the fault first and the reduced cloud right after it.
     wait_for(lambda: probe.latest('workspace').width != nominal_width, 3.0,
-             'the reduced workspace', nodes)
+             'the reduced workspace', nodes.check_alive)
     reduced = probe.latest('workspace')
     assert 0 < reduced.width < nominal_width
 
@@ -623,7 +432,7 @@ def test_restarted_fault_monitor_republishes_fault_and_workspace(nodes, spinner,
     restarted_at = time.monotonic()
     wait_for(lambda: any(fault_of(m)[0] == DiagnosticStatus.ERROR[0]
                          for _, m in probe.since('fault', restarted_at)), 10.0,
-             'the new monitor to detect the stall again', nodes)
+             'the new monitor to detect the stall again', nodes.check_alive)
 
     # A subscriber that joins now gets the current state, latched (transient local).
     late = Probe(ros_context, name='late_joiner')
