@@ -18,6 +18,7 @@ from typing import Any, Callable
 import numpy as np
 import pytest
 
+import harness
 from canfield_ros.config import load_geometry_and_limits, load_parameters
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config'
@@ -28,14 +29,14 @@ FAULT_KEYS = ['motor', 'stuck_angle', 'stuck_motors', 'stuck_angles', 'cause', '
 
 
 def test_parameter_defaults_equal_the_config_files():
-    from canfield_ros.fault_monitor import DEFAULT_PARAMETERS, _descriptors
+    from canfield_ros.fault_monitor import DEFAULT_PARAMETERS, parameter_descriptors
 
     own = load_parameters(CONFIG / 'fault_monitor.yaml', '/canfield/fault_monitor')
     geometry = load_parameters(CONFIG / 'geometry.yaml', '/canfield/fault_monitor')
     assert set(DEFAULT_PARAMETERS) == set(own) | set(geometry)
     for name, value in {**own, **geometry}.items():
         assert DEFAULT_PARAMETERS[name] == value, name
-    descriptors = _descriptors()
+    descriptors = parameter_descriptors()
     assert set(descriptors) == set(DEFAULT_PARAMETERS)
     for name, descriptor in descriptors.items():
         assert descriptor.description, name
@@ -156,29 +157,18 @@ class Probe:
     # -- outputs ---------------------------------------------------------------------
     def wait_for(self, predicate: Callable[[], bool], timeout: float = 5.0,
                  what: str = '') -> None:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
+        """:func:`harness.wait_for`, the predicate read under the recording lock."""
+        def locked() -> bool:
             with self.lock:
-                if predicate():
-                    return
-            time.sleep(0.01)
-        with self.lock:
-            assert predicate(), f'timed out after {timeout} s waiting for {what or predicate}'
+                return predicate()
+        harness.wait_for(locked, timeout, what or str(predicate), period=0.01)
 
     def fault_values(self, index: int = -1) -> dict[str, str]:
         with self.lock:
             return {kv.key: kv.value for kv in self.faults[index].values}
 
     def clear(self) -> Any:
-        from std_srvs.srv import Trigger
-
-        assert self.clear_client.wait_for_service(timeout_sec=5.0)
-        future = self.clear_client.call_async(Trigger.Request())
-        deadline = time.monotonic() + 5.0
-        while not future.done() and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert future.done(), 'clear_fault did not answer'
-        return future.result()
+        return harness.call_service(None, self.clear_client, timeout=5.0, period=0.01)
 
 
 @pytest.fixture
