@@ -65,6 +65,7 @@ from canfield_ros.bridge_requests import RequestSequencing
 from canfield_ros.bridge_state import (RPDO_SOURCES, BusSnapshot, CycleSample, DriveConfig,
                                        DriveSnapshot, DriveState, PendingRequest,
                                        RequestOutcome, Throttle, latency_start)
+from canfield_ros.validation import show
 
 __all__ = ['BAD_FRAME_KINDS', 'BusState', 'DriveConfig', 'DriveSnapshot', 'BusSnapshot',
            'CycleSample', 'RequestOutcome', 'BridgeMaster', 'drive_controlword',
@@ -172,20 +173,20 @@ class BridgeMaster(BootAndHoming, RequestSequencing, CyclicExchange):
             raise ValueError(f'master_node_id {master_node_id} is also a drive node id '
                              f'({node_ids})')
         if not (isinstance(sync_period, (int, float)) and 0.0005 <= sync_period <= 0.1):
-            raise ValueError(f'sync_period = {sync_period!r} s is outside [0.0005, 0.1]')
+            raise ValueError(f'sync_period = {show(sync_period)} s is outside [0.0005, 0.1]')
         if not (isinstance(sync_priority, int) and 0 <= sync_priority <= 99):
-            raise ValueError(f'sync_priority = {sync_priority!r} must be an integer in 0..99 '
+            raise ValueError(f'sync_priority = {show(sync_priority)} must be an integer in 0..99 '
                              '(0 = normal scheduling, 1..99 = SCHED_FIFO priority)')
         if not (isinstance(bitrate, int) and bitrate > 0):
-            raise ValueError(f'can_bitrate = {bitrate!r} must be a positive integer (bit/s)')
+            raise ValueError(f'can_bitrate = {show(bitrate)} must be a positive integer (bit/s)')
         self.interface = interface
         self.channel = channel
         self.bitrate = bitrate
         self.sync_period = float(sync_period)
         self.master_node_id = master_node_id
-        self.master_heartbeat_period = self._checked_positive(
+        self.master_heartbeat_period = validation.positive(
             'master_heartbeat_period', master_heartbeat_period)
-        self.following_error_fault = self._checked_positive(
+        self.following_error_fault = validation.positive(
             'following_error_fault', following_error_fault)
         period_ms = self.master_heartbeat_period * 1000.0
         validation.integer_in_range('heartbeat_period_ms', heartbeat_period_ms, 1, 0xFFFF)
@@ -198,17 +199,17 @@ class BridgeMaster(BootAndHoming, RequestSequencing, CyclicExchange):
         validation.integer_in_range('following_error_timeout_ms', following_error_timeout_ms, 0, 0xFFFF)
         self.heartbeat_period_ms = heartbeat_period_ms
         self.master_heartbeat_timeout_ms = master_heartbeat_timeout_ms
-        self.following_error_window = self._checked_positive('following_error_window',
+        self.following_error_window = validation.positive('following_error_window',
                                                              following_error_window)
         self.following_error_timeout_ms = following_error_timeout_ms
-        self.boot_timeout = self._checked_positive('boot_timeout', boot_timeout)
-        self.sdo_timeout = self._checked_positive('sdo_timeout', sdo_timeout)
+        self.boot_timeout = validation.positive('boot_timeout', boot_timeout)
+        self.sdo_timeout = validation.positive('sdo_timeout', sdo_timeout)
         if not (isinstance(sdo_attempts, int) and 1 <= sdo_attempts <= 10):
-            raise ValueError(f'sdo_attempts = {sdo_attempts!r} must be an integer in 1..10')
+            raise ValueError(f'sdo_attempts = {show(sdo_attempts)} must be an integer in 1..10')
         self.sdo_attempts = sdo_attempts
         ddesc.interpolation_time_period(self.sync_period)  # ValueError if it has no form
         if not isinstance(pdo_layout, PdoLayout):
-            raise ValueError(f'pdo_layout = {pdo_layout!r} must be a PdoLayout')
+            raise ValueError(f'pdo_layout = {show(pdo_layout)} must be a PdoLayout')
         for pdo in pdo_layout.rpdos:
             for address in pdo:
                 if address not in RPDO_SOURCES:
@@ -248,12 +249,6 @@ class BridgeMaster(BootAndHoming, RequestSequencing, CyclicExchange):
         self._last_sample: CycleSample | None = None
         self._stopped = threading.Event()
         self._stopped.set()
-
-    @staticmethod
-    def _checked_positive(name: str, value: float) -> float:
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-            raise ValueError(f'{name} = {value!r} must be a finite number > 0')
-        return float(value)
 
     # ================================================================== lifetime
     def start(self) -> None:

@@ -19,6 +19,7 @@ from canfield_ros import drive_description as ddesc
 from canfield_ros.bus_link import BusState
 from canfield_ros.drive_boot import SdoChannel
 from canfield_ros.drive_description import BootPlan, ObjectAddress
+from canfield_ros.validation import show
 
 __all__ = ['DriveConfig', 'DriveSnapshot', 'BusSnapshot', 'CycleSample', 'RequestOutcome',
            'DriveState', 'PendingRequest', 'Throttle', 'angle_from_counts',
@@ -92,7 +93,7 @@ class DriveConfig:
     def __post_init__(self) -> None:
         cp.validate_node_id(self.node_id)
         if len(self.expected_identity) != 3:
-            raise ValueError(f'expected_identity = {self.expected_identity!r} must be '
+            raise ValueError(f'expected_identity = {show(self.expected_identity)} must be '
                              '(vendor id, product code, revision)')
 
 
@@ -311,7 +312,7 @@ def counts_from_angle(units: cp.MotorUnits, theta: float) -> int:
     """Counts of θ (rad), rounded; the scalar fast path of ``MotorUnits.counts_from_angle``."""
     counts = round((theta - units.zero_offset) * units.counts_per_radian)
     if not cp.INT32_MIN <= counts <= cp.INT32_MAX:
-        raise ValueError(f'theta = {theta!r} rad gives counts outside the i32 range')
+        raise ValueError(f'theta = {show(theta)} rad gives counts outside the i32 range')
     return counts
 
 

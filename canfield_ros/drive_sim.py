@@ -57,6 +57,7 @@ from canfield_ros.qos import FEEDBACK_QOS
 from canfield_ros.can_bus import FrameDispatcher, open_bus
 from canfield_ros.canopen_protocol import Cia402State, MotorUnits, NmtState
 from canfield_ros.drive_model import Frame, MotorModelParameters, SimulatedDrive
+from canfield_ros.validation import show
 
 __all__ = ['DriveSimulatorConfig', 'DriveSimulator', 'DriveHandle', 'DriveSimulatorNode',
            'DriveSimulatorStartError', 'DEFAULT_HOME_SWITCH_ANGLE', 'main']
@@ -215,7 +216,7 @@ class DriveHandle:
     def power_cycle(self, off_time: float = 0.5) -> None:
         """Power loss now, reboot after ``off_time`` seconds (in a timer thread)."""
         if not (math.isfinite(off_time) and off_time >= 0):
-            raise ValueError(f'off_time = {off_time!r} must be >= 0 (s)')
+            raise ValueError(f'off_time = {show(off_time)} must be >= 0 (s)')
         self.power_loss()
         self._simulator.schedule(off_time, self.reboot)
 
@@ -337,7 +338,7 @@ class DriveSimulator:
                  tick_period: float = 0.002, clock: Callable[[], float] = time.monotonic,
                  logger: Any = None) -> None:
         if not (math.isfinite(tick_period) and 0 < tick_period <= 0.1):
-            raise ValueError(f'tick_period = {tick_period!r} must be in (0, 0.1] s')
+            raise ValueError(f'tick_period = {show(tick_period)} must be in (0, 0.1] s')
         self.config = config if config is not None else DriveSimulatorConfig()
         self._bus = bus
         self._owns_bus = bus is None
@@ -426,7 +427,7 @@ class DriveSimulator:
         """
         count = len(self._drives)
         if isinstance(motor, bool) or not isinstance(motor, int) or not 1 <= motor <= count:
-            raise ValueError(f'motor {motor!r} is not in 1..{count}')
+            raise ValueError(f'motor {show(motor)} is not in 1..{count}')
         return DriveHandle(self, motor - 1)
 
 

@@ -71,7 +71,6 @@ import time
 from typing import Any
 
 import numpy as np
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
@@ -83,6 +82,7 @@ from visualization_msgs.msg import Marker
 from canfield_ros.runner import run_node
 from canfield_ros.parameters import GEOMETRY_PARAMETERS, parameter_descriptor
 from canfield_ros.qos import DIAGNOSTICS_QOS, FEEDBACK_QOS, LATCHED_QOS
+from canfield_ros.ros_conversions import float_from_diagnostic_value, seconds_from_time
 from canfield_ros.config import geometry_from_parameters, limits_from_parameters
 from canfield_ros.stall_detector import (MOTOR_COUNT, DriveFault, FeedbackSample, Stall,
                                          StallDetector, StallThresholds,
@@ -93,8 +93,7 @@ from canfield_ros.workspace_msgs import (format_range, marker_from_points,
                                          point_cloud_from_points, workspace_points,
                                          workspace_summary)
 
-__all__ = ['FaultMonitorNode', 'main', 'DEFAULT_PARAMETERS', 'FAULT_VALUE_KEYS', 'JOINT_NAMES',
-           'parameter_descriptors']
+__all__ = ['FaultMonitorNode', 'main', 'DEFAULT_PARAMETERS', 'FAULT_VALUE_KEYS', 'JOINT_NAMES']
 
 #: Joint names of the bridge's JointState messages, motor 1 first.
 JOINT_NAMES = ('theta1', 'theta2', 'theta3')
@@ -156,9 +155,7 @@ _FAULT_COLOR = (1.0, 0.45, 0.0, 0.9)
 
 
 
-def parameter_descriptors() -> dict[str, ParameterDescriptor]:
-    """The descriptor of every parameter the node declares, by name (description, range,
-    read-only), as :data:`DEFAULT_PARAMETERS` names them."""
+def _descriptors() -> dict[str, ParameterDescriptor]:
     descriptors = {name: parameter_descriptor(_THRESHOLD_DESCRIPTIONS[name],
                                      float_range=StallThresholds.ranges()[name])
                    for name in _THRESHOLD_NAMES}
@@ -192,19 +189,6 @@ def parameter_descriptors() -> dict[str, ParameterDescriptor]:
     return descriptors
 
 
-def _float_or_nan(text: str | None) -> float:
-    """A diagnostic value as a float; NaN when missing or not a number ("never")."""
-    try:
-        return float(text) if text is not None else math.nan
-    except ValueError:
-        return math.nan
-
-
-def _seconds(stamp: Time) -> float:
-    """A builtin_interfaces/Time as seconds."""
-    return stamp.sec + stamp.nanosec * 1e-9
-
-
 class FaultMonitorNode(Node):
     """The fault monitor node (see the module docstring for its interface).
 
@@ -229,7 +213,7 @@ class FaultMonitorNode(Node):
     def __init__(self, *, node_name: str = 'fault_monitor', namespace: str = '/canfield',
                  **kwargs: Any) -> None:
         super().__init__(node_name, namespace=namespace, **kwargs)
-        descriptors = parameter_descriptors()
+        descriptors = _descriptors()
         for name, default in DEFAULT_PARAMETERS.items():
             self.declare_parameter(name, default, descriptors[name])
         values = {name: self.get_parameter(name).value for name in DEFAULT_PARAMETERS}
@@ -378,7 +362,7 @@ class FaultMonitorNode(Node):
                 throttle_duration_sec=5.0)
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
-        stamp = _seconds(msg.header.stamp) or self.get_clock().now().nanoseconds * 1e-9
+        stamp = seconds_from_time(msg.header.stamp) or self.get_clock().now().nanoseconds * 1e-9
         stalls: list[Stall] = []
         for status in msg.status:
             if status.name.endswith(': can bus'):
@@ -388,7 +372,7 @@ class FaultMonitorNode(Node):
                 # and that age grows too, which must not hide the dead drives.)
                 values = {kv.key: kv.value for kv in status.values}
                 self.detector.note_bridge_lateness(
-                    _float_or_nan(values.get('SYNC lateness (s)')), stamp)
+                    float_from_diagnostic_value(values.get('SYNC lateness (s)')), stamp)
         for status in msg.status:
             match = _STATUS_NAME.search(status.name)
             if match is None or status.name == self._status_name:

@@ -1,9 +1,11 @@
 """Adapters between ROS messages and numpy arrays (no nodes, no rclpy).
 
-The nodes of this package keep their logic in pure modules; this module is the only
-place that knows how a command, a trajectory, a pose, the mechanism drawing or a
-diagnostic status is laid out in standard ROS messages. Validation happens here, at the
-boundary: malformed messages raise ValueError naming the bad value.
+The nodes of this package keep their logic in pure modules; this module and its
+workspace half, :mod:`canfield_ros.workspace_msgs` (workspaces as PointCloud2 and
+Marker), are the only places that know how a command, a trajectory, a pose, the
+mechanism drawing, a workspace or a diagnostic status is laid out in standard ROS
+messages. Validation happens here, at the boundary: malformed messages raise ValueError
+naming the bad value.
 
 Conventions: angles in radians, lengths in the geometry's unit (metres), frames and names
 as in ``docs/kinematics-conventions.md``; times are float seconds on the ROS clock.
@@ -24,6 +26,8 @@ from std_msgs.msg import ColorRGBA
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
+from canfield_ros.validation import show
+
 __all__ = [
     "seconds_from_time",
     "time_from_seconds",
@@ -36,6 +40,8 @@ __all__ = [
     "mechanism_markers",
     "diagnostic_status",
     "diagnostic_values",
+    "vector_from_diagnostic_value",
+    "float_from_diagnostic_value",
     "summarize_values",
     "summarize_text",
     "MAX_SUMMARY_VALUES",
@@ -114,7 +120,7 @@ def time_from_seconds(seconds: float) -> Time:
     """Float seconds (>= 0) as ``builtin_interfaces/Time``."""
     nanoseconds = int(round(seconds * _NANO))
     if nanoseconds < 0:
-        raise ValueError(f"time must be >= 0 s, got {seconds!r}")
+        raise ValueError(f"time must be >= 0 s, got {show(seconds)}")
     return Time(sec=nanoseconds // _NANO, nanosec=nanoseconds % _NANO)
 
 
@@ -154,7 +160,7 @@ def values_from_joint_state(message: JointState, names: Sequence[str]) -> NDArra
         position = [position[index] for index in order]
     values = np.asarray(position, dtype=float)
     if not np.all(np.isfinite(values)):
-        raise ValueError(f"{', '.join(names)} must be finite, got {values.tolist()!r}")
+        raise ValueError(f"{', '.join(names)} must be finite, got {show(values.tolist())}")
     return values
 
 
@@ -179,10 +185,10 @@ def direction_from_vector3_stamped(message: Vector3Stamped, base_frame_id: str) 
     """
     frame = message.header.frame_id
     if frame not in ("", base_frame_id):
-        raise ValueError(f"wrong frame: frame_id {summarize_text(frame)} must be {base_frame_id!r} (or empty)")
+        raise ValueError(f"wrong frame: frame_id {summarize_text(frame)} must be {show(base_frame_id)} (or empty)")
     vector = np.array([message.vector.x, message.vector.y, message.vector.z], dtype=float)
     if not np.all(np.isfinite(vector)):
-        raise ValueError(f"direction must be finite, got {vector.tolist()!r}")
+        raise ValueError(f"direction must be finite, got {show(vector.tolist())}")
     if not np.any(vector != 0.0):
         raise ValueError("direction must be non-zero, got [0.0, 0.0, 0.0]")
     return vector
@@ -404,6 +410,15 @@ def vector_from_diagnostic_value(text: str) -> list[float]:
         If ``text`` is not such a list of numbers.
     """
     return [float(v) for v in text.strip().strip("[]").split(",")]
+
+
+def float_from_diagnostic_value(text: str | None) -> float:
+    """A number value of a diagnostic status as a float; NaN when it is missing (None) or
+    not a number (e.g. ``never``)."""
+    try:
+        return float(text) if text is not None else math.nan
+    except ValueError:
+        return math.nan
 
 
 def diagnostic_status(
