@@ -1,7 +1,11 @@
 """Workspaces as ROS messages: sensor_msgs/PointCloud2 and visualization_msgs/Marker.
 
 Message types only, no rclpy: these are the converters the fault monitor publishes with
-and that subscribers (tests, the controller, tools) read back with.
+and that subscribers (tests, the controller, tools) read back with. This module is the
+workspace half of the package's message conversions; everything else (commands,
+trajectories, joint states, poses, markers of the mechanism, diagnostics) is in
+:mod:`canfield_ros.ros_conversions`. It stays a module of its own because it is the only
+converter that needs the workspace computations.
 
 Each reachable pointing direction of a workspace becomes one point: the distal-plate
 centre ``P = C + p·a`` in the base frame (``docs/kinematics-conventions.md``), with its
