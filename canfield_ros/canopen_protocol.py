@@ -36,7 +36,7 @@ from typing import overload
 import numpy as np
 import numpy.typing as npt
 
-from canfield_ros.validation import integer_in_range, show
+from canfield_ros.validation import finite, integer_in_range, positive, show
 
 __all__ = [
     'ProtocolError',
@@ -1090,14 +1090,10 @@ class MotorUnits:
 
     def __post_init__(self) -> None:
         integer_in_range('counts_per_rev', self.counts_per_rev, 1, INT32_MAX)
-        if isinstance(self.gear_ratio, bool) or not isinstance(self.gear_ratio, (int, float)) \
-                or not math.isfinite(self.gear_ratio) or self.gear_ratio <= 0.0:
-            raise ValueError(f'gear_ratio = {show(self.gear_ratio)} must be a finite number > 0')
+        positive('gear_ratio', self.gear_ratio)
         if isinstance(self.direction, bool) or self.direction not in (1, -1):
             raise ValueError(f'direction = {show(self.direction)} must be +1 or -1')
-        if isinstance(self.zero_offset, bool) or not isinstance(self.zero_offset, (int, float)) \
-                or not math.isfinite(self.zero_offset):
-            raise ValueError(f'zero_offset = {show(self.zero_offset)} must be a finite number (rad)')
+        finite('zero_offset', self.zero_offset)
 
     @property
     def counts_per_radian(self) -> float:

@@ -214,18 +214,11 @@ class MotorModelParameters:
 
     def __post_init__(self) -> None:
         for name in ('max_velocity', 'max_acceleration'):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f'{name} = {validation.show(value)} must be a finite number > 0')
+            validation.positive(name, getattr(self, name))
         for name in ('lag_time_constant', 'torque_per_rad'):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ValueError(f'{name} = {validation.show(value)} must be a finite number >= 0')
-        if isinstance(self.max_torque_permille, bool) or \
-                not isinstance(self.max_torque_permille, int) or \
-                not 1 <= self.max_torque_permille <= cp.INT16_MAX:
-            raise ValueError(f'max_torque_permille = {validation.show(self.max_torque_permille)} must be an '
-                             f'integer in [1, {cp.INT16_MAX}]')
+            validation.non_negative(name, getattr(self, name))
+        validation.integer_in_range('max_torque_permille', self.max_torque_permille, 1,
+                                    cp.INT16_MAX)
 
 
 def _error_register_bits(code: int) -> int:
