@@ -17,10 +17,12 @@ from canfield_ros import canopen_protocol as cp
 from canfield_ros.drive_description import PdoMapping
 from canfield_ros.setpoint_stream import JOINT_NAMES
 from canfield_ros.bridge_state import (CONTROLWORD, CW_HOMING_START, STALE_PERIODS,
-                                       TPDO_FIELDS, VELOCITY_ACTUAL, CycleSample, DriveState,
+                                       TARGET_POSITION, TPDO_FIELDS, VELOCITY_ACTUAL,
+                                       VELOCITY_OFFSET, CycleSample, DriveState,
                                        angle_from_counts, counts_from_angle)
 
-__all__ = ['CyclicExchange', 'drive_controlword', 'describe_missed_syncs']
+__all__ = ['CyclicExchange', 'drive_controlword', 'describe_missed_syncs',
+           'velocity_offset_counts']
 
 # Spin (instead of sleep) for the last part of a wait: sleep overshoots by ~0.1 ms.
 SPIN_SECONDS = 0.0003
@@ -71,6 +73,16 @@ def drive_controlword(state: cp.Cia402State | None, *, enable: bool, fault_reset
     if halt:
         word |= cp.CW_HALT_BIT
     return word
+
+
+def velocity_offset_counts(counts_per_radian: float, velocity: float) -> int:
+    """Velocity offset 0x60B1 (counts/s, saturated to i32) for a setpoint velocity in
+    rad/s of θ (``counts_per_radian`` signed, as :class:`~canfield_ros.canopen_protocol.
+    MotorUnits`); 0 for a non-finite velocity."""
+    counts = velocity * counts_per_radian
+    if not math.isfinite(counts):
+        return 0
+    return max(cp.INT32_MIN, min(cp.INT32_MAX, round(counts)))
 
 
 def describe_missed_syncs(late: float, period: float, skipped: int, total: int) -> str:
@@ -283,8 +295,9 @@ class CyclicExchange:
                                     else 0.0)
                         stream.reset_motor(d.motor, d.previous_setpoint, velocity)
             if stream.initialized:
-                # The RPDO sent now takes effect at the next SYNC.
-                setpoint, setpoint_velocity = stream.step(deadline + self.sync_period)
+                # The RPDO sent now takes effect at the next SYNC; with feed-forward the
+                # drive reaches it one interpolation period later (setpoint_lead).
+                setpoint, setpoint_velocity = stream.step(deadline + self.setpoint_lead)
             else:
                 setpoint = stream.position
                 setpoint_velocity = stream.velocity
@@ -299,8 +312,12 @@ class CyclicExchange:
                 if d.position_counts is None or not math.isfinite(setpoint[d.motor]):
                     d.target_counts = None
                     continue
+                offset = 0
                 if d.running:
                     target = counts_from_angle(d.units, float(setpoint[d.motor]))
+                    if self.streams_velocity_offset and not self._halt:
+                        offset = velocity_offset_counts(d.units.counts_per_radian,
+                                                        float(setpoint_velocity[d.motor]))
                 else:
                     # Not following targets yet: stream exactly what the drive reports.
                     target = d.position_counts
@@ -308,11 +325,11 @@ class CyclicExchange:
                 d.controlword = word
                 assert d.plan is not None  # a drive without a plan reports no position
                 node = d.config.node_id
+                values = {CONTROLWORD: word, TARGET_POSITION: target, VELOCITY_OFFSET: offset}
                 for mapping in d.plan.rpdos:
                     messages.append(can.Message(
                         arbitration_id=mapping.cob_id(node), is_extended_id=False,
-                        data=mapping.encode([word if a == CONTROLWORD else target
-                                             for a in mapping.addresses])))
+                        data=mapping.encode([values[a] for a in mapping.addresses])))
             streamed = np.array([
                 angle_from_counts(d.units, d.target_counts) if d.target_counts is not None
                 else math.nan for d in self._drives])

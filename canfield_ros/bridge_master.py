@@ -62,9 +62,10 @@ from canfield_ros.setpoint_stream import (JOINT_NAMES, NUM_MOTORS, MotionLimits,
 from canfield_ros.bridge_boot import BootAndHoming
 from canfield_ros.bridge_cycle import CyclicExchange, describe_missed_syncs, drive_controlword
 from canfield_ros.bridge_requests import RequestSequencing
-from canfield_ros.bridge_state import (RPDO_SOURCES, BusSnapshot, CycleSample, DriveConfig,
-                                       DriveSnapshot, DriveState, PendingRequest,
-                                       RequestOutcome, Throttle, latency_start)
+from canfield_ros.bridge_state import (RPDO_SOURCES, VELOCITY_OFFSET, BusSnapshot,
+                                       CycleSample, DriveConfig, DriveSnapshot, DriveState,
+                                       PendingRequest, RequestOutcome, Throttle,
+                                       latency_start)
 from canfield_ros.validation import show
 
 __all__ = ['BAD_FRAME_KINDS', 'BusState', 'DriveConfig', 'DriveSnapshot', 'BusSnapshot',
@@ -145,6 +146,14 @@ class BridgeMaster(BootAndHoming, RequestSequencing, CyclicExchange):
         Response time-out of one SDO request, s.
     sdo_attempts : int
         Attempts per SDO request before the boot fails on a time-out.
+    feedforward : bool
+        True: stream the setpoint velocity as velocity offset 0x60B1 (where an RPDO maps
+        it) and lead the setpoints by the drive path's delay (see :attr:`setpoint_lead`).
+        False: the setpoint of the cycle computed for deadline D is the stream at
+        D + ``sync_period`` (it takes effect at the next SYNC), velocity offset 0.
+    drive_lag_time : float
+        The drives' position-loop lag behind a ramp, s (≥ 0): added to the lead only with
+        ``feedforward`` and no velocity offset mapped (which cancels that lag).
 
     Every drive is booted when the bus opens and whenever it sends a boot-up frame: see
     :mod:`canfield_ros.drive_boot`. A drive whose boot fails is not started and
@@ -162,7 +171,8 @@ class BridgeMaster(BootAndHoming, RequestSequencing, CyclicExchange):
                  master_heartbeat_timeout_ms: int = 1000,
                  following_error_window: float = 0.1, following_error_timeout_ms: int = 100,
                  boot_timeout: float = 1.0, sdo_timeout: float = 0.3,
-                 sdo_attempts: int = 3) -> None:
+                 sdo_attempts: int = 3, feedforward: bool = True,
+                 drive_lag_time: float = 0.0) -> None:
         if len(drives) != NUM_MOTORS:
             raise ValueError(f'drives must list {NUM_MOTORS} drives, got {len(drives)}')
         node_ids = [d.node_id for d in drives]
@@ -216,6 +226,26 @@ class BridgeMaster(BootAndHoming, RequestSequencing, CyclicExchange):
                     raise ValueError(f'RPDO object {address}: the bridge streams only '
                                      f'{", ".join(str(a) for a in RPDO_SOURCES)}')
         self.pdo_layout = pdo_layout
+        if not isinstance(feedforward, bool):
+            raise ValueError(f'feedforward = {show(feedforward)} must be a bool')
+        if not (isinstance(drive_lag_time, (int, float)) and not isinstance(drive_lag_time, bool)
+                and math.isfinite(drive_lag_time) and drive_lag_time >= 0):
+            raise ValueError(f'drive_lag_time = {show(drive_lag_time)} s must be a finite number '
+                             '>= 0')
+        self.feedforward = feedforward
+        self.drive_lag_time = float(drive_lag_time)
+        #: Whether the RPDOs carry the velocity offset (the feed-forward is streamed).
+        self.streams_velocity_offset = feedforward and any(
+            VELOCITY_OFFSET in pdo for pdo in pdo_layout.rpdos)
+        # The RPDO sent after the SYNC at D takes effect at the next SYNC (D + T); with
+        # feed-forward, the drive's interpolation reaches it one interpolation period
+        # (= T, written to 0x60C2 at boot) later, and without a velocity offset the
+        # position loop lags a ramp by drive_lag_time more.
+        self.setpoint_lead = self.sync_period
+        if feedforward:
+            self.setpoint_lead += self.sync_period
+            if not self.streams_velocity_offset:
+                self.setpoint_lead += self.drive_lag_time
         self._logger = logger or logging.getLogger(__name__)
         self._switch_interval = switch_interval
         self.sync_priority = sync_priority

@@ -24,6 +24,7 @@ from canfield_ros.validation import show
 __all__ = ['DriveConfig', 'DriveSnapshot', 'BusSnapshot', 'CycleSample', 'RequestOutcome',
            'DriveState', 'PendingRequest', 'Throttle', 'angle_from_counts',
            'counts_from_angle', 'latency_start', 'CONTROLWORD', 'TARGET_POSITION',
+           'VELOCITY_OFFSET',
            'VELOCITY_ACTUAL', 'RPDO_SOURCES', 'TPDO_FIELDS',
            'STALE_PERIODS', 'CW_HOMING_START', 'SW_HOMING_ATTAINED', 'SW_HOMING_ERROR']
 
@@ -36,8 +37,12 @@ CONTROLWORD = ObjectAddress(0x6040)
 TARGET_POSITION = ObjectAddress(0x607A)
 
 
+#: CSP velocity offset (feed-forward of the drive's position loop), counts/s.
+VELOCITY_OFFSET = ObjectAddress(0x60B1)
+
+
 #: What the master can put into an RPDO.
-RPDO_SOURCES = (CONTROLWORD, TARGET_POSITION)
+RPDO_SOURCES = (CONTROLWORD, TARGET_POSITION, VELOCITY_OFFSET)
 
 
 #: TPDO objects the master uses, and the DriveState field each one lands in.

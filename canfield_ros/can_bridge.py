@@ -74,6 +74,9 @@ limits of config/geometry.yaml; read-only ones cannot change at run time):
   ``rated_torque`` (N·m per motor), ``master_heartbeat_period_ms``;
 - boot and PDO layout, read-only: ``boot_timeout``, ``sdo_timeout``, ``sdo_attempts``,
   ``pdo.rpdo``, ``pdo.tpdo``; live: ``homing_timeout``;
+- feed-forward, read-only: ``feedforward`` (stream the velocity offset 0x60B1 and lead
+  the setpoints by the drive path's delay), ``drive_lag_time`` (s, the drives' position
+  loop lag, added to the lead when no velocity offset is mapped);
 - limits, live: ``motor_limits.lower``, ``motor_limits.upper`` (rad), ``max_velocity``
   (rad/s), ``max_acceleration`` (rad/s²), all per motor;
 - diagnostics, live: ``heartbeat_timeout`` (s, STALE), ``heartbeat_fault_timeout`` (s,
@@ -179,8 +182,11 @@ DEFAULT_PARAMETERS: dict[str, Any] = {
     'boot_timeout': 1.0,
     'sdo_timeout': 0.3,
     'sdo_attempts': 3,
-    'pdo.rpdo': ['0x6040 0x607A'],
+    'pdo.rpdo': ['0x6040 0x607A', '0x60B1'],
     'pdo.tpdo': ['0x6041 0x6064 0x6077'],
+    # feed-forward (config/can_bridge.yaml)
+    'feedforward': True,
+    'drive_lag_time': 0.0,
 }
 
 
@@ -307,6 +313,14 @@ _DESCRIPTORS: dict[str, ParameterDescriptor] = {
         'Objects of TPDO1, TPDO2, ...: one string per PDO, space-separated 0xIIII[:SS]; '
         'must carry 0x6041 and 0x6064 (0x6077 torque, 0x606C velocity optional)',
         read_only=True, constraints='1..4 strings'),
+    'feedforward': parameter_descriptor(
+        'Stream the setpoint velocity as velocity offset 0x60B1 (where an RPDO maps it) and '
+        'lead the setpoints by the drive path (next SYNC + one interpolation period); '
+        'false: setpoints for the next SYNC, no velocity offset', read_only=True),
+    'drive_lag_time': parameter_descriptor(
+        'Position-loop lag of the drives behind a ramp, added to the setpoint lead when '
+        'feedforward is on and no velocity offset is mapped [s]', read_only=True,
+        float_range=(0.0, 1.0)),
 }
 
 
@@ -519,7 +533,8 @@ class CanBridgeNode(Node):
             following_error_window=values['following_error_window'],
             following_error_timeout_ms=values['following_error_timeout_ms'],
             boot_timeout=values['boot_timeout'], sdo_timeout=values['sdo_timeout'],
-            sdo_attempts=values['sdo_attempts'],
+            sdo_attempts=values['sdo_attempts'], feedforward=values['feedforward'],
+            drive_lag_time=values['drive_lag_time'],
             logger=self.get_logger(), **master_kwargs)
 
         self._last_bad_total = 0

@@ -380,11 +380,12 @@ class PdoLayout:
         return sum(1 for p in self.rpdos if p), sum(1 for p in self.tpdos if p)
 
 
-#: Default layout: RPDO1 = controlword + target position (6 bytes); TPDO1 = statusword +
-#: position actual + torque actual (8 bytes). Velocity actual is optional (TPDO2).
-#: One SYNC cycle with three drives: SYNC + 3 RPDO + 3 TPDO = 7 frames.
+#: Default layout: RPDO1 = controlword + target position (6 bytes), RPDO2 = velocity
+#: offset 0x60B1 (4 bytes, the feed-forward of cyclic synchronous position); TPDO1 =
+#: statusword + position actual + torque actual (8 bytes). Velocity actual is optional
+#: (TPDO2). One SYNC cycle with three drives: SYNC + 6 RPDO + 3 TPDO = 10 frames.
 DEFAULT_PDO_LAYOUT = PdoLayout(
-    rpdos=((ObjectAddress(0x6040), ObjectAddress(0x607A)),),
+    rpdos=((ObjectAddress(0x6040), ObjectAddress(0x607A)), (ObjectAddress(0x60B1),)),
     tpdos=((ObjectAddress(0x6041), ObjectAddress(0x6064), ObjectAddress(0x6077)),))
 
 

@@ -964,6 +964,16 @@ class SimulatedDrive:
         self._demand_period = 0.0
         self._set(0x60B1, 0, 0)
 
+    def _demand_follows_actual(self, t: float) -> None:
+        """Not following targets (halted, not enabled, braking): the demand is where the
+        motor is, so a target is then reached from there over one interpolation period
+        (not from a demand left behind while the motor stopped elsewhere)."""
+        self._demand_from = ((self._theta - self.units.zero_offset) * self.units.counts_per_radian
+                             + self._offset_counts)
+        self._demand_to = float(self._effective_target())
+        self._demand_start = t
+        self._demand_period = self._interpolation_period()
+
     def _demand_counts(self, t: float) -> float:
         """Position demand (as 0x6062, unrounded) at time ``t``, counts: the effective
         target, reached linearly over the interpolation period after it was received."""
@@ -1020,6 +1030,7 @@ class SimulatedDrive:
                 command = self._motion_command(t - dt_step)
                 if command is None:
                     desired = 0.0
+                    self._demand_follows_actual(t)
                 else:
                     target, feed_forward = command
                     error = target - self._theta

@@ -27,7 +27,8 @@ node, and measures
   ``udp_multicast`` (a fresh simulator process per boot, as a power-on);
 - **bus load of the PDO layout** (``--no-bus-load`` skips it): frames/s measured with
   three drives streaming at 500 Hz and 1 kHz, for the default layout (RPDO1 6 bytes,
-  TPDO1 8 bytes: 7 frames per SYNC) and the old one (RPDO1 + TPDO1 + TPDO2, 6 bytes each:
+  RPDO2 velocity offset 4 bytes, TPDO1 8 bytes: 10 frames per SYNC), the same without
+  the velocity offset (7 frames) and the old one (RPDO1 + TPDO1 + TPDO2, 6 bytes each:
   10 frames) in the same run, and the worst-case load in % of 1 Mbit/s with bit stuffing
   (:func:`~canfield_ros.bridge_master.frame_bits`), heartbeats included.
 
@@ -74,6 +75,9 @@ BITRATE = 1_000_000
 #: The layout before issue 10: TPDO1 statusword + position, TPDO2 velocity + torque.
 OLD_PDO_LAYOUT = PdoLayout.from_strings([['0x6040', '0x607A']],
                                         [['0x6041', '0x6064'], ['0x606C', '0x6077']])
+#: The default layout without the velocity offset (RPDO2): no feed-forward streamed.
+NO_FEEDFORWARD_PDO_LAYOUT = PdoLayout.from_strings([['0x6040', '0x607A']],
+                                                   [['0x6041', '0x6064', '0x6077']])
 BOOT_TARGET = 0.5         # s, three drives from reset to all operational (issue 10)
 BUS_LOAD_TARGET = 80.0    # % of 1 Mbit/s at 1 kHz with three drives, worst case (issue 10)
 HEARTBEAT_PERIOD = 0.1    # config/drives.yaml: drives' and master's heartbeat period [s]
@@ -409,7 +413,8 @@ def run_bus_load(rate: float, layout: PdoLayout, cycles: int, rng: np.random.Gen
 
 
 def print_bus_load(cycles: int, rng: np.random.Generator) -> None:
-    layouts = (('default: RPDO1 6 B, TPDO1 8 B', DEFAULT_PDO_LAYOUT),
+    layouts = (('default: RPDO1 6+RPDO2 4, TPDO1 8 B', DEFAULT_PDO_LAYOUT),
+               ('no 0x60B1: RPDO1 6 B, TPDO1 8 B', NO_FEEDFORWARD_PDO_LAYOUT),
                ('old: RPDO1, TPDO1, TPDO2 6 B each', OLD_PDO_LAYOUT))
     print(f'\nBus load, three drives streaming (one process, virtual bus, {cycles} SYNC '
           'cycles per run); worst case = every frame at its longest with bit stuffing '
@@ -432,7 +437,7 @@ def print_bus_load(cycles: int, rng: np.random.Generator) -> None:
                   f'{load:>11.1f}%{r["frames_per_s"]:>16.0f}{nominal:>9.0f}'
                   f'{r["frames_per_cycle"]:>18.2f}{100 * r["bits_per_s"] / BITRATE:>11.1f}%'
                   f'{100 * r["sent_fraction"]:>10.0f}%')
-    new, old = worst[(layouts[0][0], 1000.0)], worst[(layouts[1][0], 1000.0)]
+    new, old = worst[(layouts[0][0], 1000.0)], worst[(layouts[2][0], 1000.0)]
     print(f'Worst case at 1 kHz: default layout {new:.1f} % of 1 Mbit/s [target <= '
           f'{BUS_LOAD_TARGET:.0f} %: {"met" if new <= BUS_LOAD_TARGET else "NOT met"}], old '
           f'layout (baseline) {old:.1f} %; ratio {new / old:.2f}. Without heartbeats: '
@@ -601,7 +606,7 @@ def main(argv: list[str] | None = None) -> int:
     print('floor: a thread of this process that only sleeps and spins to the same schedule '
           '(at most 10 s); its "missed" are wake-ups half a period late or later, what the '
           'machine alone costs.')
-    print(f'Frames per SYNC cycle (default layout): 1 SYNC + 3 RPDO1 + 3 TPDO1 = '
+    print(f'Frames per SYNC cycle (default layout): 1 SYNC + 3 RPDO1 + 3 RPDO2 + 3 TPDO1 = '
           f'{per_cycle_frames} (+ heartbeats); worst-case {per_cycle_bits} bits, i.e. '
           f'{(per_cycle_bits * 1000 + heartbeat_bits) / BITRATE * 100:.1f} % of 1 Mbit/s '
           'at 1 kHz with the heartbeats.')

@@ -546,9 +546,13 @@ def test_enable_stream_trajectory_and_follow(harness):
     target = [1.6, 2.4, 2.1]
     h.trajectory([0.5, 1.0], [[1.8, 2.2, 2.05], target],
                  velocities=[[-0.6, 0.6, 0.15], [0.0, 0.0, 0.0]])
-    h.wait_for(lambda: np.allclose(h.measured(), target, atol=0.002), 4.0, 'follow')
+    # The setpoints end exactly at the target (they lead the motors by the drive path, so
+    # a motor may be within 2 mrad of the target before they get there), and the motors
+    # follow.
+    h.wait_for(lambda: np.allclose(h.setpoint(), target, rtol=0, atol=COUNT), 4.0,
+               'setpoints at the target')
+    h.wait_for(lambda: np.allclose(h.measured(), target, atol=0.002), 2.0, 'follow')
     np.testing.assert_allclose(h.true_angles(), target, atol=0.002)
-    np.testing.assert_allclose(h.setpoint(), target, atol=COUNT)
     # What went on the bus: targets move in steps under the velocity limit (2 rad/s).
     frames = h.drain_frames()
     for node in (1, 2, 3):

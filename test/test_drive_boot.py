@@ -291,18 +291,24 @@ def test_boot_from_factory_defaults(make_rig):
                 recorded.append(('write', index, sub, value))
         assert recorded == expected, node
         assert len(requests) == rig.snap(node).boot_transfers
-    # Cyclic exchange: SYNC + 3 RPDO + 3 TPDO of 8 bytes = 7 frames per cycle.
+    # Cyclic exchange: SYNC + 3 RPDO1 (6 bytes) + 3 RPDO2 (velocity offset, 4 bytes)
+    # + 3 TPDO1 (8 bytes) = 10 frames per cycle.
     rig.enable()
     mark = len(rig.recorder)
     rig.wait_cycles(40)
     intervals, seen = steady_cycles(rig.frames(mark))
-    assert set(seen) == {cp.SYNC_COB_ID, 0x181, 0x182, 0x183, 0x201, 0x202, 0x203}, seen
+    assert set(seen) == {cp.SYNC_COB_ID, 0x181, 0x182, 0x183, 0x201, 0x202, 0x203,
+                         0x301, 0x302, 0x303}, seen
     for cob_id, lengths in seen.items():
         assert abs(len(lengths) - intervals) <= 2, (hex(cob_id), len(lengths), intervals)
         if 0x181 <= cob_id <= 0x183:
             assert set(lengths) == {8}
+        if 0x201 <= cob_id <= 0x203:
+            assert set(lengths) == {6}
+        if 0x301 <= cob_id <= 0x303:
+            assert set(lengths) == {4}
     total = sum(len(v) for v in seen.values())
-    assert abs(total - 7 * intervals) <= 7
+    assert abs(total - 10 * intervals) <= 10
     # Heartbeats of the producer time written to 0x1017 (100 ms), state OPERATIONAL.
     wait_until(lambda: all(sum(1 for f in rig.frames(mark) if f.arbitration_id == 0x700 + n)
                            >= 5 for n in NODES), 3.0, 'five heartbeats of each drive')

@@ -86,6 +86,8 @@ def same(a, b) -> bool:
     if isinstance(a, (int, float)) and isinstance(b, (int, float)) \
             and not isinstance(a, bool) and not isinstance(b, bool):
         return (math.isnan(a) and math.isnan(b)) or math.isclose(a, b, rel_tol=1e-12)
+    if isinstance(a, str) and isinstance(b, int) and re.fullmatch(r'0x[0-9A-Fa-f]+', a):
+        return int(a, 16) == b    # a string of config/ (an object) the README cell spells
     return a == b
 
 

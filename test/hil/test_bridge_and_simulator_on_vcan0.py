@@ -505,6 +505,11 @@ def check_candump(frames, marks: dict[str, float]) -> None:
         words = [struct.unpack('<Hi', f.data) for f in rpdo]
         enabled = [target for word, target in words if word == 0x000F]
         assert enabled, f'node {node}: no RPDO1 with controlword 0x000F (enable operation)'
+        # RPDO2 0x300+n: velocity offset i32 (feed-forward) -- 4 bytes, one per RPDO1 (a
+        # mark may fall between the two frames of one cycle).
+        rpdo2 = of(0x300 + node, marks['up'], marks['sigint'])
+        assert abs(len(rpdo2) - len(rpdo)) <= 1 and all(len(f.data) == 4 for f in rpdo2), \
+            f'RPDO2 0x{0x300 + node:03X}: {len(rpdo2)} frames for {len(rpdo)} RPDO1'
         # TPDO1 0x180+n: statusword u16, position actual i32, torque actual i16 -- 8 bytes,
         # one per SYNC. No TPDO2: velocity is not in the default layout.
         tpdo1 = of(0x180 + node, marks['up'], marks['sigint'])

@@ -81,6 +81,7 @@ HIL_PARAMETERS = f"""\
 STARTUP_TIMEOUT = 40.0
 #: Default PDO layout (config/can_bridge.yaml): mapping entries 0xIIIISSLL.
 RPDO1_ENTRIES = (0x60400010, 0x607A0020)             # controlword, target position
+RPDO2_ENTRIES = (0x60B10020,)                         # velocity offset (feed-forward)
 TPDO1_ENTRIES = (0x60410010, 0x60640020, 0x60770010)  # statusword, position, torque
 COB_ID_INVALID = 0x80000000
 #: What a drive sends: EMCY, TPDO1..4, SDO responses, heartbeat (+ node id).
@@ -233,7 +234,8 @@ def expected_pdo_writes(node: int) -> list[tuple[tuple[int, int], int]]:
     rpdos, tpdos = drive_pdos()
     writes = []
     for numbers, comm, mapping, bases, used in (
-            (rpdos, 0x1400, 0x1600, (0x200, 0x300, 0x400, 0x500), {1: RPDO1_ENTRIES}),
+            (rpdos, 0x1400, 0x1600, (0x200, 0x300, 0x400, 0x500),
+             {1: RPDO1_ENTRIES, 2: RPDO2_ENTRIES}),
             (tpdos, 0x1800, 0x1A00, (0x180, 0x280, 0x380, 0x480), {1: TPDO1_ENTRIES})):
         for number in numbers:
             cob_id = bases[number - 1] + node
