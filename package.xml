@@ -21,6 +21,10 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
+  <!-- the CAN bridge is a lifecycle node; the launch file uses launch_ros's LifecycleNode -->
+  <exec_depend>lifecycle_msgs</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-can</exec_depend>
   <!-- EDS/DCF import and the SDO client: PyPI canopen (python3-canopen where packaged) -->

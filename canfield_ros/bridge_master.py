@@ -339,15 +339,22 @@ class BridgeMaster(BootAndHoming, RequestSequencing, CyclicExchange):
         with self._cycle_condition:
             self._cycle_condition.notify_all()
 
-    def _wait_still(self, timeout: float) -> None:
+    def _wait_still(self, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
+        while True:
             with self._lock:
                 moving = [d for d in self._drives if d.velocity_counts not in (None, 0)
                           and time.monotonic() - d.pdo_time < 0.5]
             if not moving:
-                return
+                return True
+            if time.monotonic() >= deadline:
+                return False
             time.sleep(self.sync_period)
+
+    def wait_until_still(self, timeout: float) -> bool:
+        """Wait (at most ``timeout`` s) until no drive with fresh PDOs reports a velocity;
+        True if they all stand still (e.g. after :meth:`halt`)."""
+        return self._wait_still(timeout)
 
     @property
     def running(self) -> bool:

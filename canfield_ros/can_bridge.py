@@ -59,6 +59,15 @@ message).
 On shutdown (``destroy_node``, SIGINT) the bridge halts, then disables the drives, then
 stops SYNC and its heartbeat, the receive thread and the bus.
 
+Lifecycle: a managed node (``rclpy.lifecycle``; ``~/change_state``, ``~/get_state``, ...).
+*configure* opens the bus and boots the drives, *activate* enables them and starts
+``joint_setpoints`` and the services above, *deactivate* halts and disables them,
+*cleanup* closes the bus, *shutdown* does what is needed from any state. Inactive, the
+bridge publishes ``joint_states`` and ``/diagnostics`` with the drives disabled and
+refuses commands and services (the answer names the state). ``autostart`` (default
+true) configures and activates at start-up, enabling the drives only with
+``auto_enable``. Failures and their outcome: see :class:`CanBridgeNode`.
+
 Parameters (defaults equal config/can_bridge.yaml, config/drives.yaml and the motor
 limits of config/geometry.yaml; read-only ones cannot change at run time):
 
@@ -82,7 +91,7 @@ limits of config/geometry.yaml; read-only ones cannot change at run time):
 - diagnostics, live: ``heartbeat_timeout`` (s, STALE), ``heartbeat_fault_timeout`` (s,
   ERROR), ``following_error_warn`` (rad, WARN), ``following_error_fault`` (rad, ERROR),
   ``state_change_timeout`` (s, longest service wait); read-only: ``diagnostics_period``
-  (s), ``auto_enable``.
+  (s), ``auto_enable``, ``autostart`` (lifecycle: configure and activate at start-up).
 
 Examples
 --------
@@ -98,6 +107,7 @@ Examples
 from __future__ import annotations
 
 import array
+import contextlib
 import gc
 import math
 import threading
@@ -109,7 +119,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -120,7 +130,7 @@ from canfield_ros.runner import ServiceWorkerExecutor, run_node
 from canfield_ros.parameters import parameter_descriptor
 from canfield_ros.qos import DIAGNOSTICS_QOS, FEEDBACK_QOS, JOINT_STATES_QOS, TRAJECTORY_QOS
 from canfield_ros.bridge_master import (BAD_FRAME_KINDS, BridgeMaster, BusSnapshot, BusState,
-                                        DriveConfig, DriveSnapshot)
+                                        DriveConfig, DriveSnapshot, RequestOutcome)
 from canfield_ros.drive_description import (HomingSettings, ObjectAddress, PdoLayout,
                                             parse_sdo_write)
 from canfield_ros.cdr import read_joint_state, read_joint_trajectory
@@ -151,6 +161,7 @@ DEFAULT_PARAMETERS: dict[str, Any] = {
     'following_error_warn': 0.1,
     'following_error_fault': 0.3,
     'auto_enable': False,
+    'autostart': True,
     'state_change_timeout': 2.0,
     'diagnostics_period': 0.1,
     # shared with drive_sim (config/drives.yaml)
@@ -228,6 +239,9 @@ _DESCRIPTORS: dict[str, ParameterDescriptor] = {
                                          float_range=(1e-4, 10.0)),
     'auto_enable': parameter_descriptor('Enable the drives at start-up (as the enable service does)',
                                read_only=True),
+    'autostart': parameter_descriptor(
+        'Lifecycle: configure and activate the node at start-up (false: it stays '
+        'unconfigured for ros2 lifecycle set or a lifecycle manager)', read_only=True),
     'state_change_timeout': parameter_descriptor('Longest wait of the enable/disable/halt/recover '
                                         'services [s]', float_range=(0.1, 30.0)),
     'diagnostics_period': parameter_descriptor('Period of /diagnostics [s]', read_only=True,
@@ -484,8 +498,37 @@ def diagnostic_level_for_drive(drive: DriveSnapshot, *, heartbeat_age: float,
     return DiagnosticStatus.OK, f'disabled ({state})'
 
 
-class CanBridgeNode(Node):
-    """The CAN bridge node (see the module docstring for its interface).
+class CanBridgeNode(LifecycleNode):
+    """The CAN bridge node (see the module docstring for its interface), a managed
+    (lifecycle) node.
+
+    Lifecycle (``rclpy.lifecycle``; the services ``~/change_state``, ``~/get_state``,
+    ``~/get_available_transitions``, ... come from rclpy):
+
+    - *configure*: open the bus, start SYNC and the master heartbeat, boot every drive
+      over SDO and wait for the boots to end (at most ``boot_timeout`` + ``sdo_attempts`` ·
+      ``sdo_timeout`` + ``state_change_timeout``). FAILURE (back to unconfigured, bus
+      closed) when the bus cannot be opened. A drive whose boot fails does not fail it:
+      the drive is ERROR in ``/diagnostics`` and the log says why. Inactive:
+      ``joint_states`` and ``/diagnostics`` are published, the drives stay disabled
+      (controlword 0, setpoint = measured), commands and the drive services are refused.
+    - *activate*: enable every drive (as ``~/enable``), publish ``joint_setpoints``, accept
+      commands and the drive services. FAILURE (stays inactive, nothing enabled) when the
+      bus is lost or a drive is not configured (its boot failed: cleanup and configure
+      boot it again). A drive that is configured but cannot be enabled (FAULT, time-out)
+      does not fail it: the others are enabled and the log names it (``~/recover``).
+    - *deactivate*: halt every drive in one SYNC cycle, wait until they stand still, then
+      disable them. ERROR when a drive does not confirm the disable: error processing
+      closes the bus, so the drive's heartbeat consumer (0x1016) stops it; the node ends
+      unconfigured.
+    - *cleanup*: stop SYNC, the heartbeat and the receive thread, close the bus.
+    - *shutdown* (from any state): as deactivate and cleanup together.
+
+    With ``autostart`` (default) the constructor configures and activates the node, so
+    ``ros2 run``, :class:`~canfield_ros.bringup.CanfieldSystem` and every direct
+    construction get an active bridge; that activation enables the drives only with
+    ``auto_enable`` (as the bridge always started: disabled until ``~/enable``) and never
+    fails on a drive.
 
     Parameters
     ----------
@@ -503,6 +546,7 @@ class CanBridgeNode(Node):
     def __init__(self, *, node_name: str = 'can_bridge', namespace: str = '/canfield',
                  bus_factory: Any = None, **kwargs: Any) -> None:
         super().__init__(node_name, namespace=namespace, **kwargs)
+        self._guard_change_state()
         for name, default in DEFAULT_PARAMETERS.items():
             self.declare_parameter(name, default, _DESCRIPTORS[name])
         values = {name: self.get_parameter(name).value for name in DEFAULT_PARAMETERS}
@@ -515,36 +559,29 @@ class CanBridgeNode(Node):
         self._joint_names = list(values['joint_names'])
         self._units = [d.units for d in drive_configs_from_parameters(values)]
         self._started = time.monotonic()
+        self._bus_factory = bus_factory
+        # Built (and its configuration checked) now, started by configure; cleanup replaces
+        # it with a fresh one, so each configure starts from nothing known about the drives.
+        self.master = self._make_master()
 
-        master_kwargs: dict[str, Any] = {}
-        if bus_factory is not None:
-            master_kwargs['bus_factory'] = bus_factory
-        self.master = BridgeMaster(
-            interface=interface, channel=values['can_channel'],
-            bitrate=values['can_bitrate'], drives=drive_configs_from_parameters(values),
-            limits=motion_limits_from_parameters(values), sync_period=values['sync_period'],
-            master_node_id=values['master_node_id'],
-            master_heartbeat_period=values['master_heartbeat_period_ms'] / 1000.0,
-            following_error_fault=values['following_error_fault'],
-            sync_priority=values['sync_thread_priority'],
-            pdo_layout=pdo_layout_from_parameters(values),
-            heartbeat_period_ms=values['heartbeat_period_ms'],
-            master_heartbeat_timeout_ms=values['master_heartbeat_timeout_ms'],
-            following_error_window=values['following_error_window'],
-            following_error_timeout_ms=values['following_error_timeout_ms'],
-            boot_timeout=values['boot_timeout'], sdo_timeout=values['sdo_timeout'],
-            sdo_attempts=values['sdo_attempts'], feedforward=values['feedforward'],
-            drive_lag_time=values['drive_lag_time'],
-            logger=self.get_logger(), **master_kwargs)
+        self._reset_bus_statistics()
+        # Held by the transitions and by the services that enable drives, so that no
+        # enable lands after a deactivate's disable.
+        self._lifecycle_lock = threading.RLock()
+        self._active = False
+        # How activate enables the drives: 'wait' (a lifecycle request), 'request' or
+        # 'no' (autostart, by auto_enable).
+        self._activation_enables = 'wait'
+        self._publishing = False
+        self._publish_stop = threading.Event()
+        self._publisher_thread: threading.Thread | None = None
 
-        self._last_bad_total = 0
-        self._last_bad_time = -math.inf
-        self._last_missed = 0
-        self._last_missed_time = -math.inf
-
+        # joint_states and /diagnostics from configure on (inactive too, as ros2_control
+        # reads an inactive component's states); joint_setpoints only while active.
         self._joint_states_pub = self.create_publisher(JointState, 'joint_states',
                                                        JOINT_STATES_QOS)
-        self._setpoints_pub = self.create_publisher(JointState, 'joint_setpoints', FEEDBACK_QOS)
+        self._setpoints_pub = self.create_lifecycle_publisher(JointState, 'joint_setpoints',
+                                                              FEEDBACK_QOS)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                       DIAGNOSTICS_QOS)
         commands = MutuallyExclusiveCallbackGroup()
@@ -567,17 +604,279 @@ class CanBridgeNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._destroyed = False
-        self.master.start()
-        self._publishing = True
-        self._publisher_thread = threading.Thread(target=self._publish_loop,
-                                                  name='can_bridge publisher', daemon=True)
-        self._publisher_thread.start()
         self.get_logger().info(
             f'CAN bridge on {interface}:{values["can_channel"]}, drives '
             f'{values["node_ids"]}, SYNC every {values["sync_period"] * 1e3:g} ms, master '
-            f'heartbeat node {values["master_node_id"]}')
-        if values['auto_enable']:
-            self.master.request_enable(values['state_change_timeout'])
+            f'heartbeat node {values["master_node_id"]}; lifecycle: '
+            + ('autostart (configure, activate)' if values['autostart'] else
+               f'unconfigured until ros2 lifecycle set {self.get_fully_qualified_name()} '
+               'configure'))
+        if values['autostart']:
+            self._autostart()
+
+    def _make_master(self) -> BridgeMaster:
+        """A CANopen master (not started) for the parameters in force."""
+        values = self._values
+        master_kwargs: dict[str, Any] = {}
+        if self._bus_factory is not None:
+            master_kwargs['bus_factory'] = self._bus_factory
+        return BridgeMaster(
+            interface=values['can_interface'], channel=values['can_channel'],
+            bitrate=values['can_bitrate'], drives=drive_configs_from_parameters(values),
+            limits=motion_limits_from_parameters(values), sync_period=values['sync_period'],
+            master_node_id=values['master_node_id'],
+            master_heartbeat_period=values['master_heartbeat_period_ms'] / 1000.0,
+            following_error_fault=values['following_error_fault'],
+            sync_priority=values['sync_thread_priority'],
+            pdo_layout=pdo_layout_from_parameters(values),
+            heartbeat_period_ms=values['heartbeat_period_ms'],
+            master_heartbeat_timeout_ms=values['master_heartbeat_timeout_ms'],
+            following_error_window=values['following_error_window'],
+            following_error_timeout_ms=values['following_error_timeout_ms'],
+            boot_timeout=values['boot_timeout'], sdo_timeout=values['sdo_timeout'],
+            sdo_attempts=values['sdo_attempts'], feedforward=values['feedforward'],
+            drive_lag_time=values['drive_lag_time'],
+            logger=self.get_logger(), **master_kwargs)
+
+    def _reset_bus_statistics(self) -> None:
+        self._last_bad_total = 0
+        self._last_bad_time = -math.inf
+        self._last_missed = 0
+        self._last_missed_time = -math.inf
+
+    # ================================================================== lifecycle
+    def _guard_change_state(self) -> None:
+        """Answer a ChangeState request for a transition id the current state does not
+        have with success false, as for an unknown label.
+
+        rclpy (Jazzy) raises its RCLError from the service callback instead, which ends
+        the executor's spin and so the process (a raw ``ros2 service call`` can do that).
+        """
+        service = self._service_change_state
+        handle = service.callback
+
+        def change_state(request: Any, response: Any) -> Any:
+            try:
+                return handle(request, response)
+            except RuntimeError as error:  # rclpy's RCLError; the state did not change
+                self.get_logger().warning(
+                    f'change_state: transition id {request.transition.id} '
+                    f'({request.transition.label or "no label"}) refused in state '
+                    f'{self.lifecycle_state}: {error}')
+                response.success = False
+                return response
+
+        service.callback = change_state
+
+    @property
+    def lifecycle_state(self) -> str:
+        """Label of the lifecycle state: ``unconfigured``, ``inactive``, ``active``,
+        ``finalized``, or a transition state such as ``activating``."""
+        # rclpy keeps it in its state machine and offers no public getter.
+        return str(self._state_machine.current_state[1])
+
+    @property
+    def active(self) -> bool:
+        """True in the active state: commands and the drive services are accepted."""
+        return self._active
+
+    def _autostart(self) -> None:
+        """configure, then activate: the start-up the bridge had before it was managed."""
+        if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+            self.get_logger().error(
+                'autostart: configure failed (the reason is above); the bridge stays '
+                f'{self.lifecycle_state}: ros2 lifecycle set {self.get_fully_qualified_name()} '
+                'configure')
+            return
+        self._activation_enables = 'request' if self._values['auto_enable'] else 'no'
+        try:
+            self.trigger_activate()
+        finally:
+            self._activation_enables = 'wait'
+
+    def _transition(self, name: str, step: Any, state: LifecycleState
+                    ) -> TransitionCallbackReturn:
+        with self._lifecycle_lock:
+            try:
+                return step(state)
+            except Exception as error:  # rclpy would turn it into ERROR without a word
+                self.get_logger().error(f'{name} failed: {type(error).__name__}: {error}')
+                return TransitionCallbackReturn.ERROR
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Open the bus and boot the drives (see the class docstring)."""
+        return self._transition('configure', self._configure, state)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Enable the drives and stream (see the class docstring)."""
+        return self._transition('activate', self._activate, state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Halt, then disable the drives (see the class docstring)."""
+        return self._transition('deactivate', self._deactivate, state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Close the bus (see the class docstring)."""
+        return self._transition('cleanup', self._cleanup, state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """From any state: halt and disable the drives, close the bus."""
+        return self._transition('shutdown', self._shutdown, state)
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Error processing: as shutdown, then back to unconfigured."""
+        return self._transition('error processing', self._error_processing, state)
+
+    def _configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        values = self._values
+        self._reset_bus_statistics()
+        self._started = time.monotonic()
+        self.master.start()
+        bus = self.master.bus_snapshot()
+        if bus.state is BusState.LOST:
+            self._replace_master()
+            self.get_logger().error(
+                f'configure failed: {bus.last_error}; the bridge stays unconfigured '
+                '(configure again once the bus is there)')
+            return TransitionCallbackReturn.FAILURE
+        self._start_publishing()
+        longest = (values['boot_timeout'] + values['sdo_attempts'] * values['sdo_timeout']
+                   + values['state_change_timeout'])
+        self.master.wait_for_boot(longest)
+        drives = self.master.drive_snapshots()
+        booted = [d.node_id for d in drives if d.boot_state == 'configured']
+        problems = [f'node {d.node_id} ' + ('failed to boot' if d.boot_state == 'error'
+                                            else 'still booting') + f': {d.boot_message}'
+                    for d in drives if d.boot_state != 'configured']
+        summary = f'configured: bus {bus.interface}:{bus.channel} open, nodes {booted} booted'
+        if problems:
+            # Not a failed transition: the drive is ERROR in /diagnostics, and recover
+            # (active) or cleanup + configure boot it again.
+            self.get_logger().warning(f'{summary}; ' + '; '.join(problems))
+        else:
+            self.get_logger().info(summary)
+        return TransitionCallbackReturn.SUCCESS
+
+    def _activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        timeout = float(self._values['state_change_timeout'])
+        bus = self.master.bus_snapshot()
+        if bus.state is BusState.LOST:
+            self.get_logger().error(f'activate failed: the CAN bus is lost ({bus.last_error}); '
+                                    'it is being reopened, activate again later')
+            return TransitionCallbackReturn.FAILURE
+        mode = self._activation_enables
+        outcome = None
+        if mode == 'wait':
+            if not self.master.wait_for_boot(timeout):
+                unbooted = [f'node {d.node_id} '
+                            + ('is still booting' if d.boot_state in ('booting', 'waiting')
+                               else 'failed to boot') + f': {d.boot_message}'
+                            for d in self.master.drive_snapshots()
+                            if d.boot_state != 'configured']
+                self.get_logger().error(
+                    'activate failed: the joint needs all three drives configured; '
+                    + '; '.join(unbooted) + ' (cleanup and configure boot them again)')
+                return TransitionCallbackReturn.FAILURE
+            outcome = self.master.enable(timeout)
+        elif mode == 'request':
+            self.master.request_enable(timeout)
+        self._active = True
+        super().on_activate(state)  # the managed publisher: joint_setpoints
+        if outcome is None:
+            self.get_logger().info('activated: streaming; drives '
+                                   + ('being enabled (auto_enable)' if mode == 'request'
+                                      else 'disabled until ~/enable'))
+        elif outcome.success:
+            self.get_logger().info(f'activated: {outcome.message}')
+        else:
+            self.get_logger().error(f'activated, but not every drive is enabled: '
+                                    f'{outcome.message}')
+        return TransitionCallbackReturn.SUCCESS
+
+    def _halt_and_disable(self, name: str) -> str:
+        """Halt every drive, wait until they stand still, disable them; '' or the reason
+        a drive did not confirm the disable."""
+        timeout = float(self._values['state_change_timeout'])
+        self._active = False
+        super().on_deactivate(None)  # the managed publisher stops
+        if not self.master.running:
+            return ''
+        halt = self.master.halt(timeout)
+        still = halt.success and self.master.wait_until_still(timeout)
+        if not still:
+            self.get_logger().warning(f'{name}: the drives did not all stand still after '
+                                      f'the halt ({halt.message}); disabling anyway')
+        disable = self.master.disable(timeout)
+        return '' if disable.success else disable.message
+
+    def _deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        failure = self._halt_and_disable('deactivate')
+        if failure:
+            self.get_logger().error(
+                f'deactivate: {failure}; error processing closes the bus, so those drives '
+                'stop on the lost master heartbeat (0x1016)')
+            return TransitionCallbackReturn.ERROR
+        self.get_logger().info('deactivated: drives halted and disabled; streaming the '
+                               'measured positions only')
+        return TransitionCallbackReturn.SUCCESS
+
+    def _cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._replace_master()
+        self.get_logger().info('cleaned up: SYNC, heartbeat and receiving stopped, bus closed')
+        return TransitionCallbackReturn.SUCCESS
+
+    def _shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        failure = self._halt_and_disable('shutdown')
+        if failure:
+            self.get_logger().error(f'shutdown: {failure}; closing the bus anyway')
+        self._stop_master()
+        self.get_logger().info(f'shut down from {state.label}')
+        return TransitionCallbackReturn.SUCCESS
+
+    def _error_processing(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._active = False
+        super().on_deactivate(state)
+        self._replace_master()
+        self.get_logger().error('error processing: bus closed; the bridge is unconfigured '
+                                '(configure it again)')
+        return TransitionCallbackReturn.SUCCESS
+
+    def _stop_master(self) -> None:
+        """Stop the master (halting and disabling any enabled drive first), then the
+        publisher thread."""
+        self.master.stop()
+        self._stop_publishing()
+
+    def _replace_master(self) -> None:
+        self._stop_master()
+        self.master = self._make_master()
+
+    def _start_publishing(self) -> None:
+        self._publish_stop = threading.Event()
+        self._publishing = True
+        self._publisher_thread = threading.Thread(
+            target=self._publish_loop, args=(self.master, self._publish_stop),
+            name='can_bridge publisher', daemon=True)
+        self._publisher_thread.start()
+
+    def _stop_publishing(self) -> None:
+        self._publishing = False
+        self._publish_stop.set()
+        if self._publisher_thread is not None:
+            self._publisher_thread.join(timeout=1.0)
+            self._publisher_thread = None
+
+    def _refusal(self, what: str) -> str:
+        """Why ``what`` is refused outside the active state ('' when active)."""
+        if self._active:
+            return ''
+        state = self.lifecycle_state
+        hint = {'unconfigured': 'configure and activate it first',
+                'inactive': 'activate it first',
+                'finalized': 'it has been shut down'}.get(state, 'try again once it is active')
+        return (f'{what} refused: the bridge is {state} (lifecycle state); it accepts '
+                f'this only when active ({hint}: ros2 lifecycle set '
+                f'{self.get_fully_qualified_name()} ...)')
 
     # ================================================================== parameters
     @staticmethod
@@ -635,6 +934,14 @@ class CanBridgeNode(Node):
         self.get_logger().warning(f'{what} rejected: {reason}; holding the last good setpoint',
                                   throttle_duration_sec=1.0)
 
+    def _reject_unless_active(self, what: str) -> bool:
+        """Count and log (throttled) a command that arrives outside the active state."""
+        refusal = self._refusal(what)
+        if refusal:
+            self.master.count_rejected_command()
+            self.get_logger().warning(refusal, throttle_duration_sec=1.0)
+        return bool(refusal)
+
     def _order(self, names: Sequence[str]) -> np.ndarray:
         """Index array mapping message order onto the configured joint names."""
         names = list(names)
@@ -658,6 +965,8 @@ class CanBridgeNode(Node):
     # which would stop the SYNC thread; cdr.py checks the size first and reads in bytecode.
     def _on_joint_command(self, data: bytes, info: Mapping[str, Any] | None) -> None:
         received_at = self._received_at(info)
+        if self._reject_unless_active('joint_command'):
+            return
         try:
             msg = read_joint_state(data, max_bytes=_MAX_JOINT_COMMAND_BYTES)
             positions = msg.position
@@ -676,6 +985,8 @@ class CanBridgeNode(Node):
 
     def _on_trajectory(self, data: bytes, info: Mapping[str, Any] | None) -> None:
         received_at = self._received_at(info)
+        if self._reject_unless_active('joint_trajectory'):
+            return
         try:
             msg = read_joint_trajectory(data, max_points=MAX_TRAJECTORY_POINTS,
                                         max_bytes=_MAX_TRAJECTORY_BYTES)
@@ -710,9 +1021,17 @@ class CanBridgeNode(Node):
             self._reject('joint_trajectory', str(error))
 
     # ================================================================== services
-    def _service(self, name: str, call: Any, response: Trigger.Response) -> Trigger.Response:
+    def _service(self, name: str, call: Any, response: Trigger.Response, *,
+                 enables: bool = False) -> Trigger.Response:
+        """Answer a drive service: ``call(timeout)`` in the active state, else refused.
+
+        ``enables``: the call enables drives, so it holds the lifecycle lock (no enable
+        may land after a deactivate's disable); halt and disable never wait for it.
+        """
         timeout = float(self._values['state_change_timeout'])
-        outcome = call(timeout)
+        with self._lifecycle_lock if enables else contextlib.nullcontext():
+            refusal = self._refusal(name)
+            outcome = RequestOutcome(False, refusal) if refusal else call(timeout)
         response.success = outcome.success
         response.message = outcome.message
         # rclpy ties the severity to the call site, so one call per severity.
@@ -724,34 +1043,39 @@ class CanBridgeNode(Node):
 
     def _on_enable(self, request: Trigger.Request, response: Trigger.Response
                    ) -> Trigger.Response:
-        return self._service('enable', self.master.enable, response)
+        return self._service('enable', lambda t: self.master.enable(t), response,
+                             enables=True)
 
     def _on_disable(self, request: Trigger.Request, response: Trigger.Response
                     ) -> Trigger.Response:
-        return self._service('disable', self.master.disable, response)
+        return self._service('disable', lambda t: self.master.disable(t), response)
 
     def _on_halt(self, request: Trigger.Request, response: Trigger.Response
                  ) -> Trigger.Response:
-        return self._service('halt', self.master.halt, response)
+        return self._service('halt', lambda t: self.master.halt(t), response)
 
     def _on_recover(self, request: Trigger.Request, response: Trigger.Response
                     ) -> Trigger.Response:
-        return self._service('recover', self.master.recover, response)
+        return self._service('recover', lambda t: self.master.recover(t), response,
+                             enables=True)
 
     def _on_home_drives(self, request: Trigger.Request, response: Trigger.Response
                         ) -> Trigger.Response:
+        # Not under the lifecycle lock (it may take homing_timeout): a deactivate meanwhile
+        # disables the drives, and homing then fails on its own.
         timeout = float(self._values['homing_timeout'])
         return self._service('home_drives', lambda _: self.master.home_drives(timeout),
                              response)
 
     # ================================================================== publishing
-    def _publish_loop(self) -> None:
-        """Publish joint_states and joint_setpoints after every SYNC cycle."""
+    def _publish_loop(self, master: BridgeMaster, stop: threading.Event) -> None:
+        """Publish joint_states and joint_setpoints (the latter only while active: a
+        managed publisher) after every SYNC cycle of ``master``, until ``stop``."""
         last = -1
         last_signature: tuple = ()
-        while self._publishing:
-            sample = self.master.wait_for_cycle(last, timeout=0.2)
-            if sample is None or not self._publishing:
+        while not stop.is_set():
+            sample = master.wait_for_cycle(last, timeout=0.2)
+            if sample is None or stop.is_set():
                 continue
             last = sample.cycle
             stamp = self.get_clock().now().to_msg()
@@ -915,16 +1239,21 @@ class CanBridgeNode(Node):
         return array
 
     def _publish_diagnostics(self) -> None:
-        self._diagnostics_pub.publish(self.diagnostics())
+        if self._publishing:  # from configure to cleanup
+            self._diagnostics_pub.publish(self.diagnostics())
 
     # ================================================================== shutdown
     def destroy_node(self) -> None:
-        """Halt, then disable the drives; stop SYNC, heartbeat, receiving and the bus."""
+        """Halt, then disable the drives; stop SYNC, heartbeat, receiving and the bus.
+
+        In any lifecycle state, without a transition (the context may be shut down
+        already, e.g. after SIGINT, so no transition event could be published).
+        """
         if not getattr(self, '_destroyed', True):
             self._destroyed = True
-            self.master.stop()
-            self._publishing = False
-            self._publisher_thread.join(timeout=1.0)
+            with self._lifecycle_lock:
+                self._active = False
+                self._stop_master()
         super().destroy_node()
 
 

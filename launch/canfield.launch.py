@@ -1,6 +1,10 @@
 """Bring up the Canfield joint: CAN bridge, controller, fault monitor, optional simulator.
 
-Each node runs in its own process, in one namespace (default ``/canfield``).
+Each node runs in its own process, in one namespace (default ``/canfield``). The CAN
+bridge is a managed (lifecycle) node: by default it configures and activates itself
+(its ``autostart`` parameter) as ``ros2 run`` does; ``bridge_autostart:=false`` leaves it
+unconfigured for ``ros2 lifecycle set`` or a lifecycle manager. The launch file logs
+the transitions it sees (launch_ros ``OnStateTransition``).
 
 Examples (full ROS 2 Jazzy install, after ``colcon build`` and sourcing the workspace)::
 
@@ -10,13 +14,19 @@ Examples (full ROS 2 Jazzy install, after ``colcon build`` and sourcing the work
     ros2 launch canfield_ros canfield.launch.py can_interface:=socketcan can_channel:=vcan0
     # real drives on can0
     ros2 launch canfield_ros canfield.launch.py sim:=false can_interface:=socketcan can_channel:=can0
+    # the bridge left unconfigured, then brought up by hand
+    ros2 launch canfield_ros canfield.launch.py bridge_autostart:=false
+    ros2 lifecycle set /canfield/can_bridge configure
+    ros2 lifecycle set /canfield/can_bridge activate
 """
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, LogInfo, RegisterEventHandler
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
-from launch_ros.actions import Node
+from launch_ros.actions import LifecycleNode, Node
+from launch_ros.event_handlers import OnStateTransition
+from launch_ros.parameter_descriptions import ParameterValue
 from launch_ros.substitutions import FindPackageShare
 
 
@@ -57,6 +67,27 @@ def generate_launch_description() -> LaunchDescription:
                                           "can_bus.yaml and one YAML per node"),
         DeclareLaunchArgument("fault_monitor", default_value="true",
                               description="start the fault monitor"),
+        DeclareLaunchArgument("bridge_autostart", default_value="true",
+                              description="true: the CAN bridge configures and activates "
+                                          "itself (drives disabled until its ~/enable); "
+                                          "false: it stays unconfigured for ros2 lifecycle "
+                                          "set"),
+    ]
+
+    # The bridge is a lifecycle node: launch_ros watches its transition_event topic and
+    # can send it ChangeState events (launch_ros.events.lifecycle.ChangeState).
+    bridge = LifecycleNode(
+        package="canfield_ros", executable="can_bridge", name="can_bridge",
+        namespace=namespace, output="screen",
+        parameters=[*shared, config("can_bridge.yaml"), bus,
+                    {"autostart": ParameterValue(LaunchConfiguration("bridge_autostart"),
+                                                 value_type=bool)}],
+    )
+    transitions = [
+        RegisterEventHandler(OnStateTransition(
+            target_lifecycle_node=bridge, goal_state=goal,
+            entities=[LogInfo(msg=f"can_bridge is {goal}")]))
+        for goal in ("inactive", "active", "unconfigured", "finalized")
     ]
 
     nodes = [
@@ -65,11 +96,7 @@ def generate_launch_description() -> LaunchDescription:
             namespace=namespace, output="screen", condition=IfCondition(sim),
             parameters=[*shared, config("drive_sim.yaml"), bus],
         ),
-        Node(
-            package="canfield_ros", executable="can_bridge", name="can_bridge",
-            namespace=namespace, output="screen",
-            parameters=[*shared, config("can_bridge.yaml"), bus],
-        ),
+        bridge,
         Node(
             package="canfield_ros", executable="controller", name="controller",
             namespace=namespace, output="screen",
@@ -82,4 +109,4 @@ def generate_launch_description() -> LaunchDescription:
             parameters=[*shared, config("fault_monitor.yaml")],
         ),
     ]
-    return LaunchDescription([*arguments, *nodes])
+    return LaunchDescription([*arguments, *transitions, *nodes])
