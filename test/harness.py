@@ -86,7 +86,7 @@ def wait_for(predicate: Callable[[], Any], timeout: float, what: str,
 
 
 def spin_until(executor, predicate: Callable[[], Any], timeout: float,
-               period: float = 0.05) -> bool:
+               period: float = 0.05, check: Callable[[], None] | None = None) -> bool:
     """Spin ``executor`` until ``predicate()`` is true or ``timeout`` seconds pass.
 
     Parameters
@@ -99,6 +99,8 @@ def spin_until(executor, predicate: Callable[[], Any], timeout: float,
         Wall-clock limit in seconds.
     period : float
         Longest single wait for work, in seconds.
+    check : callable () -> None, optional
+        Called between spins; raises to fail at once (e.g. a node process that died).
 
     Returns
     -------
@@ -107,6 +109,8 @@ def spin_until(executor, predicate: Callable[[], Any], timeout: float,
     """
     deadline = time.monotonic() + timeout
     while not predicate():
+        if check is not None:
+            check()
         remaining = deadline - time.monotonic()
         if remaining <= 0:
             return bool(predicate())

@@ -22,6 +22,8 @@ from typing import NamedTuple
 
 import pytest
 
+import harness  # test/harness.py (test/ is on sys.path through test/conftest.py)
+
 #: SocketCAN interface the HIL tests use.
 CAN_CHANNEL = os.environ.get("CANFIELD_CAN_CHANNEL", "vcan0")
 #: True when scripts/hil_tier.sh runs the tests.
@@ -184,29 +186,22 @@ def start_python(
     child_env["PYTHONUNBUFFERED"] = "1"
     if env:
         child_env.update(env)
-    return subprocess.Popen(
+    proc = subprocess.Popen(
         [sys.executable, *args],
         env=child_env,
         cwd=cwd if cwd is not None else REPO_ROOT,
         start_new_session=True,
         **popen_kwargs,
     )
+    proc.own_group = True  # harness.stop_process signals the whole group
+    return proc
 
 
 def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> int:
-    """Stop ``proc`` gracefully (SIGINT, then SIGTERM, then SIGKILL); return its exit code."""
-    if proc.poll() is not None:
-        return proc.returncode
-    for sig, wait_s in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
-        try:
-            os.killpg(proc.pid, sig)
-        except ProcessLookupError:
-            break
-        try:
-            return proc.wait(timeout=wait_s)
-        except subprocess.TimeoutExpired:
-            continue
-    return proc.wait()
+    """Stop ``proc`` and its process group gracefully (SIGINT, then SIGTERM, then
+    SIGKILL; :func:`harness.stop_process`); return its exit code."""
+    return harness.stop_process(proc, grace=timeout_s, first=signal.SIGINT,
+                                then=(signal.SIGTERM, signal.SIGKILL))
 
 
 @pytest.fixture

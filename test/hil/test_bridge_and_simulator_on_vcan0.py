@@ -47,6 +47,8 @@ import time
 import numpy as np
 import pytest
 
+import harness
+
 REPO = pathlib.Path(__file__).resolve().parents[2]
 CONFIG = REPO / 'config'
 JOINTS = ['theta1', 'theta2', 'theta3']
@@ -225,14 +227,12 @@ def test_bridge_and_simulator_on_vcan0(can_channel, candump_records, python_proc
                       for node in ('drive_sim', 'can_bridge')}
 
     def spin_until(predicate, timeout: float, what: str) -> None:
-        deadline = time.monotonic() + timeout
-        while not predicate():
+        def alive() -> None:
             dead = [m for m, p in procs.items() if p.poll() is not None]
             if dead:
                 pytest.fail(f'{what}: {dead} exited early{tails()}')
-            if time.monotonic() > deadline:
-                pytest.fail(f'{what}: not within {timeout:g} s{tails()}')
-            executor.spin_once(timeout_sec=0.02)
+        if not harness.spin_until(executor, predicate, timeout, period=0.02, check=alive):
+            pytest.fail(f'{what}: not within {timeout:g} s{tails()}')
 
     def spin_for(seconds: float) -> None:
         deadline = time.monotonic() + seconds

@@ -47,6 +47,8 @@ from dataclasses import dataclass, field
 
 import pytest
 
+import harness
+
 REPO = pathlib.Path(__file__).resolve().parents[2]
 CONFIG = REPO / 'config'
 NODE_IDS = (1, 2, 3)
@@ -454,14 +456,12 @@ def test_bridge_boots_drives_on_vcan0(can_channel, candump_records, python_proce
     power_cycle = probe.create_client(Trigger, 'drive_sim/power_cycle_motor2')
 
     def spin_until(predicate, timeout: float, what: str) -> None:
-        deadline = time.monotonic() + timeout
-        while not predicate():
+        def alive() -> None:
             dead = [m for m, p in procs.items() if p.poll() is not None]
             if dead:
                 pytest.fail(f'{what}: {dead} exited early{tails()}')
-            if time.monotonic() > deadline:
-                pytest.fail(f'{what}: not within {timeout:g} s; /diagnostics {boot}{tails()}')
-            executor.spin_once(timeout_sec=0.02)
+        if not harness.spin_until(executor, predicate, timeout, period=0.02, check=alive):
+            pytest.fail(f'{what}: not within {timeout:g} s; /diagnostics {boot}{tails()}')
 
     def values(motor: int) -> dict[str, str]:
         with lock:
