@@ -15,7 +15,20 @@ Subscribed
     [tilt, azimuth, plunge] (rad, rad, m); names ``tilt, azimuth, plunge``.
 ``command/direction`` (geometry_msgs/Vector3Stamped)
     A direction in the base frame (any non-zero length; ``frame_id`` the base frame or
-    empty), executed as a constant-plunge slew at the current plunge.
+    empty). With a zero ``header.stamp``: executed as a constant-plunge slew at the current
+    plunge. With a non-zero stamp: a sample of a moving target at that time; the target
+    moves on the great circle through the last samples and is tracked at the current
+    plunge (see ``command/track``).
+``command/track`` (trajectory_msgs/JointTrajectory)
+    A moving target: ``joint_names`` ``[tilt, azimuth, plunge]`` in any order, points with
+    ``positions`` and ``time_from_start`` (strictly increasing, at most
+    :data:`~canfield_ros.tracking.MAX_TRACK_POINTS` over
+    :data:`~canfield_ros.tracking.MAX_TRACK_DURATION`), ``header.stamp`` the time of
+    ``time_from_start`` 0 (zero: now). Followed continuously with feed-forward rates
+    (:mod:`canfield_ros.tracking`): between points on great circles, past the last one
+    for ``track_extrapolation`` s; each new trajectory replaces the previous one without
+    stopping. Unreachable or too fast targets are followed as closely as the limits allow,
+    and ``status`` says so; in degraded mode the nearest reachable direction is tracked.
 ``joint_states`` (sensor_msgs/JointState, sensor data)
     Measured base angles theta1..3 from the CAN bridge.
 ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, best effort)
@@ -37,6 +50,11 @@ Published
 ``state/pose`` (geometry_msgs/PoseStamped), ``state/pointing``, ``state/tpp``
     (sensor_msgs/JointState), sensor data: the measured pose through the forward
     kinematics (``state/tpp`` is NaN where phi is undefined).
+``state/tracking`` (sensor_msgs/JointState, sensor data, while tracking)
+    ``name`` :data:`TRACKING_STATE_NAMES`: the target, the commanded (projected) and the
+    measured ``(tilt, azimuth, plunge)``, ``pointing_error`` (target to measured, rad),
+    ``tracking_error`` (commanded to measured, rad), ``reachable`` and ``within_limits``
+    (1 or 0), at ``state_rate``.
 ``status`` (diagnostic_msgs/DiagnosticStatus, transient local)
     Mode, last command, accepted or rejected with the reason, reach margin, condition
     number, pointing error in degraded mode, and ``command_latency_ms``: the command's
@@ -49,6 +67,7 @@ Services (std_srvs/Trigger): ``enable``, ``disable``, ``stop``, ``home``.
 
 from __future__ import annotations
 
+import collections
 import math
 import re
 import time
@@ -82,6 +101,7 @@ from canfield_ros.kinematics import (
     Limits,
     base_angles_from_pointing,
     forward_kinematics,
+    tilt_azimuth_from_direction,
     tpp_from_base_angles,
 )
 from canfield_ros.motion_planner import (
@@ -97,11 +117,19 @@ from canfield_ros.motion_planner import (
     Plan,
     PlannerSettings,
 )
+from canfield_ros.tracking import (
+    MAX_EXTRAPOLATION,
+    MAX_TRACK_POINTS,
+    Tracker,
+    make_target_track,
+    pointing_error,
+)
 from canfield_ros.ros_conversions import (
     diagnostic_status,
     direction_from_vector3_stamped,
     joint_state_message,
     joint_trajectory_message,
+    points_from_joint_trajectory,
     mechanism_markers,
     pose_stamped_message,
     received_time_ns,
@@ -126,6 +154,22 @@ DRIVE_ENABLE_GRACE = 0.5
 #: Name of a drive status of the CAN bridge on /diagnostics (``<bridge>: motor<i>``).
 _DRIVE_STATUS_NAME = re.compile(r": motor([1-3])$")
 
+#: Stamped command/direction samples kept to build the moving target from (the newest
+#: few: the target moves on the great circle through the last two).
+_DIRECTION_SAMPLES = 3
+#: A stamped direction sample more than this after the previous one (s) starts a new target.
+_DIRECTION_SAMPLE_GAP = 1.0
+
+#: Names of ``state/tracking`` (sensor_msgs/JointState ``position``): the target, what is
+#: commanded (the target or its projection), the measured pointing, the angle between the
+#: target and the measured direction, between the commanded and the measured one, and
+#: flags (1.0 / 0.0).
+TRACKING_STATE_NAMES: tuple[str, ...] = (
+    "target_tilt", "target_azimuth", "target_plunge",
+    "tracked_tilt", "tracked_azimuth", "tracked_plunge",
+    "measured_tilt", "measured_azimuth", "measured_plunge",
+    "pointing_error", "tracking_error", "reachable", "within_limits")
+
 #: Parameter defaults; equal to config/geometry.yaml and config/controller.yaml.
 DEFAULT_PARAMETERS: dict[str, Any] = {
     **GEOMETRY_PARAMETERS,
@@ -144,6 +188,9 @@ DEFAULT_PARAMETERS: dict[str, Any] = {
     "state_rate": 50.0,
     "marker_rate": 10.0,
     "stuck_angle_tolerance": 0.02,
+    "track_extrapolation": 0.5,
+    "track_horizon": 0.5,
+    "track_update_period": 0.1,
 }
 
 
@@ -214,6 +261,15 @@ _DESCRIPTORS: dict[str, ParameterDescriptor] = {
     "stuck_angle_tolerance": parameter_descriptor(
         "degraded mode: largest difference between a commanded and the stuck angle [rad]",
         float_range=(0.0, 1.0)),
+    "track_extrapolation": parameter_descriptor(
+        "tracking: how long a target goes on along its last great circle past its last point [s]",
+        float_range=(0.0, MAX_EXTRAPOLATION)),
+    "track_horizon": parameter_descriptor(
+        "tracking: how far ahead each published base-angle trajectory reaches [s]",
+        float_range=(0.05, 10.0), constraints=">= 2 track_update_period"),
+    "track_update_period": parameter_descriptor(
+        "tracking: period of the published base-angle trajectories [s]",
+        float_range=(0.01, 1.0), read_only=True),
 }
 
 
@@ -273,6 +329,10 @@ def settings_from_parameters(values: dict[str, Any]) -> PlannerSettings:
     ik = base_angles_from_pointing(settings.geometry, home, limits=settings.limits)
     if not bool(ik.reachable):
         raise ValueError(f"home_pointing {home.tolist()!r} is unreachable: {ik.reason()}")
+    if float(values["track_horizon"]) < 2.0 * float(values["track_update_period"]):
+        raise ValueError(f"track_horizon {float(values['track_horizon']):g} s must be at least twice "
+                         f"track_update_period {float(values['track_update_period']):g} s, or the bridge "
+                         "runs out of trajectory between two updates")
     return settings
 
 
@@ -314,6 +374,12 @@ class ControllerNode(Node):
         # not OPERATION_ENABLED or None).
         self._drive_states: dict[int, tuple[str, float | None]] = {}
         self._enabled_at = -math.inf
+        # Tracking a moving target (command/track, or stamped command/direction samples).
+        self._tracker: Tracker | None = None
+        self._last_unreachable = False
+        self._tracking_scheme = ""
+        self._direction_samples: collections.deque[tuple[float, NDArray[np.float64]]] = collections.deque(
+            maxlen=_DIRECTION_SAMPLES)
         self._last_status: dict[str, Any] = {"last_command": "none", "result": "none", "reason": ""}
 
         self._trajectory_pub = self.create_publisher(JointTrajectory, "joint_trajectory", TRAJECTORY_QOS)
@@ -322,11 +388,13 @@ class ControllerNode(Node):
         self._tpp_pub = self.create_publisher(JointState, "state/tpp", FEEDBACK_QOS)
         self._status_pub = self.create_publisher(DiagnosticStatus, "status", LATCHED_QOS)
         self._marker_pub = self.create_publisher(MarkerArray, "markers", MARKER_QOS)
+        self._tracking_pub = self.create_publisher(JointState, "state/tracking", FEEDBACK_QOS)
 
         self.create_subscription(JointState, "command/base_angles", self._on_base_angles, COMMAND_QOS)
         self.create_subscription(JointState, "command/tpp", self._on_tpp, COMMAND_QOS)
         self.create_subscription(JointState, "command/pointing", self._on_pointing, COMMAND_QOS)
         self.create_subscription(Vector3Stamped, "command/direction", self._on_direction, COMMAND_QOS)
+        self.create_subscription(JointTrajectory, "command/track", self._on_track, COMMAND_QOS)
         self.create_subscription(JointState, "joint_states", self._on_joint_states, FEEDBACK_QOS)
         self.create_subscription(DiagnosticStatus, "fault", self._on_fault, LATCHED_QOS)
         # Best effort on purpose: a reliable reader that dies (SIGKILL) can block the bridge's
@@ -338,6 +406,7 @@ class ControllerNode(Node):
         self.create_service(Trigger, "disable", self._on_disable)
         self.create_service(Trigger, "stop", self._on_stop)
         self.create_service(Trigger, "home", self._on_home)
+        self.create_timer(self._values["track_update_period"], self._on_track_timer)
         self._publish_status(DiagnosticStatus.OK, "disabled: call the enable service to accept commands")
         self.get_logger().info("controller ready (disabled until the enable service is called)")
 
@@ -355,7 +424,7 @@ class ControllerNode(Node):
     @property
     def mode(self) -> str:
         """``disabled``, ``fault`` (a drive fault: holding), ``fixed`` (two motors stuck),
-        ``degraded``, ``moving`` or ``idle``."""
+        ``degraded``, ``tracking`` (following a moving target), ``moving`` or ``idle``."""
         if not self._enabled:
             return "disabled"
         if self._drive_faults:
@@ -365,6 +434,8 @@ class ControllerNode(Node):
             return "fixed"
         if stuck:
             return "degraded"
+        if self._tracker is not None:
+            return "tracking"
         if self._plan is not None and self._now() < self._plan.trajectory.end_time:
             return "moving"
         return "idle"
@@ -405,8 +476,9 @@ class ControllerNode(Node):
             raise CommandRejected(
                 f"joint_states is stale: last message {age:.2f} s ago "
                 f"(joint_state_timeout {self._values['joint_state_timeout']:g} s)")
-        if self._plan is not None:
-            state = self._plan.trajectory.state_at(now)
+        if self._tracker is not None or self._plan is not None:
+            state = (self._tracker.state_at(now) if self._tracker is not None
+                     else self._plan.trajectory.state_at(now))
             error = float(np.max(np.abs(state.position - measured.position)))
             if error <= self._values["max_tracking_error"]:
                 return state
@@ -422,6 +494,7 @@ class ControllerNode(Node):
             trajectory.start_time, trajectory.times, trajectory.positions, trajectory.velocities,
             trajectory.accelerations, JOINT_NAMES, self._values["base_frame_id"]))
         self._plan = plan
+        self._tracker = None  # a slew or a stop ends tracking
 
     def _publish_status(self, level: bytes, message: str, **extra: Any) -> None:
         values: dict[str, Any] = {"mode": self.mode, **self._last_status, **extra}
@@ -437,6 +510,22 @@ class ControllerNode(Node):
         self._publish_status(DiagnosticStatus.WARN, f"rejected {scheme}: {reason}")
         self.get_logger().warning(f"rejected {scheme} {command}: {reason}", throttle_duration_sec=1.0)
 
+    def _refusal(self) -> str:
+        """Why no command is accepted now, or ``""``."""
+        if not self._enabled:
+            return "controller disabled: call the enable service first"
+        if self._drive_faults:
+            described = "; ".join(f"motor {m}: {text}" for m, text in sorted(self._drive_faults.items()))
+            return (f"holding on a drive fault ({described}): recover the drive "
+                    "(the bridge's recover service) first")
+        not_enabled = self._drives_not_enabled()
+        if not_enabled:
+            described = ", ".join(f"motor {m} ({state}, {age:.2f} s)"
+                                  for m, (state, age) in sorted(not_enabled.items()))
+            return (f"drives not OPERATION ENABLED: {described}; enable them "
+                    "(the bridge's enable or recover service) first")
+        return ""
+
     def _execute(self, scheme: str, command: str, plan_with: Callable[[MotionState, float], Plan],
                  received_ns: int | None = None) -> Plan | None:
         """Plan from the current setpoint and publish; reject with the reason otherwise.
@@ -445,20 +534,9 @@ class ControllerNode(Node):
         middleware's message info); ``status`` reports received -> trajectory published as
         ``command_latency_ms``.
         """
-        if not self._enabled:
-            self._reject(scheme, command, "controller disabled: call the enable service first")
-            return None
-        if self._drive_faults:
-            described = "; ".join(f"motor {m}: {text}" for m, text in sorted(self._drive_faults.items()))
-            self._reject(scheme, command, f"holding on a drive fault ({described}): recover the drive "
-                         "(the bridge's recover service) first")
-            return None
-        not_enabled = self._drives_not_enabled()
-        if not_enabled:
-            described = ", ".join(f"motor {m} ({state}, {age:.2f} s)"
-                                  for m, (state, age) in sorted(not_enabled.items()))
-            self._reject(scheme, command, f"drives not OPERATION ENABLED: {described}; enable them "
-                         "(the bridge's enable or recover service) first")
+        refusal = self._refusal()
+        if refusal:
+            self._reject(scheme, command, refusal)
             return None
         now = self._now()
         try:
@@ -518,8 +596,143 @@ class ControllerNode(Node):
             self._reject("direction", f"[{v.x}, {v.y}, {v.z}] in {summarize_text(message.header.frame_id)}",
                          str(error))
             return
+        stamp = message.header.stamp
+        if stamp.sec != 0 or stamp.nanosec != 0:
+            self._on_direction_sample(stamp.sec + 1e-9 * stamp.nanosec, vector, received_time_ns(info))
+            return
+        self._direction_samples.clear()
         self._execute("direction", _fmt(vector),
                       lambda start, now: self._planner.plan_direction(start, vector, now), received_time_ns(info))
+
+    def _on_direction_sample(self, stamp: float, vector: NDArray[np.float64], received_ns: int | None) -> None:
+        """A stamped direction: a sample of a moving target, tracked at the current plunge."""
+        samples = self._direction_samples
+        if samples and stamp <= samples[-1][0]:
+            self._reject("direction", f"{_fmt(vector)} at {stamp:.6f} s",
+                         f"stamped direction samples must be in time order: {stamp:.6f} s is not after the "
+                         f"previous sample at {samples[-1][0]:.6f} s")
+            return
+        if samples and stamp - samples[-1][0] > _DIRECTION_SAMPLE_GAP:
+            samples.clear()
+        samples.append((stamp, vector / np.linalg.norm(vector)))
+        times = np.array([t for t, _ in samples])
+        directions = np.array([d for _, d in samples])
+        tilt, azimuth = tilt_azimuth_from_direction(directions)
+        plunge = self._current_plunge()
+        if plunge is None:
+            self._reject("direction", _fmt(vector), "no joint_states received: the current plunge is unknown")
+            return
+        poses = np.stack([tilt, azimuth, np.full(times.size, plunge)], axis=-1)
+        try:
+            track = make_target_track(float(times[0]), times - times[0], poses,
+                                      self._values["track_extrapolation"])
+        except ValueError as error:
+            self._reject("direction", _fmt(vector), str(error))
+            return
+        self._start_tracking("direction", f"{_fmt(vector)} at {stamp:.6f} s", track, received_ns)
+
+    def _current_plunge(self) -> float | None:
+        """The plunge commanded now (tracking) or measured."""
+        if self._tracker is not None:
+            return float(self._tracker.status_at(self._now()).tracked[2])
+        if self._measured is None:
+            return None
+        fk = forward_kinematics(self._planner.settings.geometry, self._measured.position)
+        return float(fk.plunge) if bool(fk.valid) else None
+
+    def _on_track(self, message: JointTrajectory, info: Mapping[str, Any] | None) -> None:
+        """A target trajectory of (tilt, azimuth, plunge): follow it continuously."""
+        summary = f"{len(message.points)} points"
+        try:
+            start, times, poses = points_from_joint_trajectory(message, POINTING_NAMES, self._now(),
+                                                               MAX_TRACK_POINTS)
+            track = make_target_track(start, times, poses, self._values["track_extrapolation"])
+        except ValueError as error:
+            self._reject("track", summary, str(error))
+            return
+        summary = f"{summary} over {float(times[-1] - times[0]):.3f} s"
+        self._start_tracking("track", summary, track, received_time_ns(info))
+
+    def _start_tracking(self, scheme: str, command: str, track: Any, received_ns: int | None) -> None:
+        refusal = self._refusal()
+        if refusal:
+            self._reject(scheme, command, refusal)
+            return
+        now = self._now()
+        try:
+            start = self._start_state(now)
+            tracker = Tracker(self._planner.settings, track, start, now, self._planner.stuck_motors,
+                              seed_direction=self._commanded_direction(now))
+        except ValueError as error:  # CommandRejected, or a ValueError from the core
+            self._reject(scheme, command, str(error))
+            return
+        self._tracker = tracker
+        self._tracking_scheme = scheme
+        self._plan = None
+        self._publish_tracking_window(now)
+        status = tracker.status_at(now)
+        latency_ms = (time.time_ns() - received_ns) * 1e-6 if received_ns else math.nan
+        self._last_status = {"last_command": f"{scheme} {command}", "result": "accepted",
+                             "reason": status.limit_note}
+        self._publish_tracking_status(now, f"tracking {scheme}: {command}", command_latency_ms=latency_ms)
+
+    def _commanded_direction(self, now: float) -> NDArray[np.float64] | None:
+        """Where the joint is commanded to point now (the projection searches from there)."""
+        if self._tracker is not None:
+            return self._tracker.status_at(now).tracked_direction
+        measured = self._measured
+        if measured is None:
+            return None
+        fk = forward_kinematics(self._planner.settings.geometry, measured.position)
+        return np.asarray(fk.pointing, dtype=float).reshape(3) if bool(fk.valid) else None
+
+    def _publish_tracking_window(self, now: float) -> None:
+        tracker = self._tracker
+        if tracker is None:
+            return
+        trajectory = tracker.window(now, now + self._values["track_horizon"])
+        self._trajectory_pub.publish(joint_trajectory_message(
+            trajectory.start_time, trajectory.times, trajectory.positions, trajectory.velocities,
+            trajectory.accelerations, JOINT_NAMES, self._values["base_frame_id"]))
+
+    def _publish_tracking_status(self, now: float, message: str, **extra: Any) -> None:
+        tracker = self._tracker
+        if tracker is None:
+            return
+        status = tracker.status_at(now)
+        note = status.limit_note
+        if not status.reachable:
+            note = (f"target unreachable: tracking the nearest admissible direction, "
+                    f"{status.projection_error:.4f} rad away" + (f"; {note}" if note else ""))
+        level = DiagnosticStatus.OK if status.reachable and status.within_limits else DiagnosticStatus.WARN
+        self._publish_status(
+            level, message + (f"; {note}" if note else ""),
+            tracking=True, target_pointing=status.target, tracked_pointing=status.tracked,
+            target_reachable=status.reachable, within_limits=status.within_limits,
+            pointing_error=status.projection_error, acquisition_time=tracker.blend_duration,
+            track_end_in=max(0.0, tracker.end_time - now), **extra)
+
+    def _on_track_timer(self) -> None:
+        """Extend the published trajectory of the target followed (a receding horizon)."""
+        tracker = self._tracker
+        if tracker is None:
+            return
+        now = self._now()
+        if now >= tracker.end_time:
+            self._tracker = None
+            self._plan = None
+            self._publish_plan(self._planner.plan_stop(tracker.state_at(now), now))
+            self._last_status = {"last_command": f"{self._tracking_scheme} ended", "result": "accepted",
+                                 "reason": "the target trajectory ended: holding"}
+            self._publish_status(DiagnosticStatus.OK, "tracking ended: the target trajectory is over, holding")
+            return
+        self._publish_tracking_window(now)
+        status = tracker.status_at(now)
+        previous = self._last_status.get("reason", "")
+        if status.limit_note != previous and status.limit_note or (not status.reachable) != self._last_unreachable:
+            self._last_unreachable = not status.reachable
+            self._last_status = dict(self._last_status, reason=status.limit_note)
+            self._publish_tracking_status(now, f"tracking {self._tracking_scheme}")
 
     # ------------------------------------------------------------------ feedback
     def _on_joint_states(self, message: JointState) -> None:
@@ -548,6 +761,8 @@ class ControllerNode(Node):
         arm = next(iter(stuck)) if len(stuck) == 1 else settings.reference_arm
         tpp = tpp_from_base_angles(settings.geometry, position, arm).tpp
         self._tpp_pub.publish(joint_state_message(TPP_NAMES, tpp, stamp))
+        if self._tracker is not None:
+            self._publish_tracking_state(fk, stamp)
         rate = self._values["marker_rate"]
         # Markers are the costliest feedback message: built only while someone (RViz)
         # listens, so that they never delay a command for nobody.
@@ -557,6 +772,19 @@ class ControllerNode(Node):
             self._marker_pub.publish(mechanism_markers(
                 fk.base_hinges, fk.midpoints, fk.distal_hinges, fk.distal_center, fk.pointing,
                 frame, stamp, settings.geometry.l))
+
+    def _publish_tracking_state(self, fk: Any, stamp: Any) -> None:
+        """``state/tracking``: the target, the commanded and the measured pointing now."""
+        tracker = self._tracker
+        assert tracker is not None
+        status = tracker.status_at(self._now())
+        measured = np.array([float(fk.tilt), float(fk.azimuth), float(fk.plunge)])
+        measured_direction = np.asarray(fk.pointing, dtype=float).reshape(3)
+        values = [*status.target.tolist(), *status.tracked.tolist(), *measured.tolist(),
+                  float(pointing_error(status.target_direction, measured_direction)),
+                  float(pointing_error(status.tracked_direction, measured_direction)),
+                  1.0 if status.reachable else 0.0, 1.0 if status.within_limits else 0.0]
+        self._tracking_pub.publish(joint_state_message(TRACKING_STATE_NAMES, values, stamp))
 
     def _on_fault(self, message: DiagnosticStatus) -> None:
         """Degraded mode from the fault monitor: ERROR = motors stuck, OK = none stuck.
@@ -586,8 +814,16 @@ class ControllerNode(Node):
         cause = values.get("cause", "")
         described = ", ".join(f"motor {m} at {a:.4f} rad" for m, a in sorted(stuck.items()))
         if set(stuck) - set(previous):
+            tracker = self._tracker
             self.get_logger().error(f"stuck: {described} ({cause}): {self.mode} mode")
             self._hold_after_fault()
+            if tracker is not None and len(stuck) == 1 and self._resume_tracking(tracker):
+                self._last_status = {"last_command": "fault", "result": "degraded",
+                                     "reason": f"stuck: {described} ({cause}); tracking the nearest reachable "
+                                               "direction of the target"}
+                self._publish_tracking_status(self._now(), f"{self.mode}: {described} stuck ({cause}); "
+                                              "tracking with two motors")
+                return
             self._last_status = {"last_command": "fault", "result": "degraded",
                                  "reason": f"stuck: {described} ({cause})"}
             self._publish_status(DiagnosticStatus.ERROR, f"{self.mode}: {described} stuck ({cause})")
@@ -693,6 +929,21 @@ class ControllerNode(Node):
             return
         self._publish_plan(self._planner.plan_stop(start, now))
 
+    def _resume_tracking(self, previous: Tracker) -> bool:
+        """Go on following ``previous``'s target with the planner's current stuck motors."""
+        now = self._now()
+        try:
+            start = self._start_state(now)
+            tracker = Tracker(self._planner.settings, previous.track, start, now, self._planner.stuck_motors,
+                              seed_direction=self._commanded_direction(now))
+        except ValueError as error:
+            self.get_logger().error(f"cannot go on tracking: {error}")
+            return False
+        self._tracker = tracker
+        self._plan = None
+        self._publish_tracking_window(now)
+        return True
+
     def _publish_plan_from_measured(self) -> None:
         now = self._now()
         self._publish_plan(self._planner.plan_stop(MotionState(self._measured.position.copy()), now))
@@ -732,6 +983,7 @@ class ControllerNode(Node):
     def _on_disable(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         if self._enabled:
             self._brake()
+        self._tracker = None
         self._enabled = False
         response.success, response.message = True, "disabled"
         self._last_status = {"last_command": "disable", "result": "accepted", "reason": ""}

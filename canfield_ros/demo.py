@@ -3,8 +3,10 @@
 Starts the drive simulator on a virtual CAN bus, the CAN bridge, the controller and the
 fault monitor in one process and runs the failure scenario: enable, home, point in every
 command scheme, block one motor mid-slew, detect it, publish the reduced workspace, keep
-pointing with two motors, recover, home. Prints a short report and writes PNG figures
-(and ``--report FILE.json``).
+pointing with two motors, recover, home. Then the tracking act: a target passing across
+the sky (rising near the horizon, passing near the zenith, setting) is tracked in normal
+mode, then the same pass with a motor jamming early in it, tracked with two motors.
+Prints a short report and writes PNG figures (and ``--report FILE.json``).
 
 ``--idle`` starts the same system and runs until interrupted, for the ``ros2`` command
 line. ``--paper`` instead answers the seed paper's question with the kinematics alone:
@@ -47,6 +49,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--angles", type=float, nargs="+", default=list(PAPER_STUCK_ANGLES_DEG),
                         help="--paper: stuck angles in degrees")
     parser.add_argument("--config", help="--paper: ROS parameter YAML with geometry and limits")
+    parser.add_argument("--pass-duration", type=float, default=20.0,
+                        help="tracking act: duration of each pass across the sky, s (default 20)")
+    parser.add_argument("--no-tracking", action="store_true", help="skip the tracking act")
     return parser
 
 
@@ -82,6 +87,7 @@ def _system(args: argparse.Namespace) -> int:
         SimulatorInjector,
         run_failure_scenario,
     )
+    from canfield_ros.tracking_scenario import GroundTruthRecorder, run_tracking_act
 
     rclpy.init()
     system = CanfieldSystem()
@@ -109,12 +115,23 @@ def _system(args: argparse.Namespace) -> int:
             sys.stdout.flush()
 
         sys.stdout.write("canfield-demo: the failure scenario\n")
-        report = run_failure_scenario(client, SimulatorInjector(system.drive_sim.simulator),
-                                      options, say)
-        figures = _figures(args, client, report)
-        _summary(report, figures)
+        injector = SimulatorInjector(system.drive_sim.simulator)
+        recorder = GroundTruthRecorder(system.drive_sim.simulator)
+        report = run_failure_scenario(client, injector, options, say)
+        tracking = None
+        if not args.no_tracking:
+            if not args.pass_duration >= 4.0:
+                raise ValueError(f"--pass-duration must be at least 4 s, got {args.pass_duration:g}")
+            sys.stdout.write("canfield-demo: the tracking act\n")
+            geometry, _ = load_geometry_and_limits()
+            tracking = run_tracking_act(client, recorder, injector, geometry, args.pass_duration,
+                                        stuck_motor=options.stuck_motor, log=say)
+        figures = _figures(args, client, report, tracking)
+        _summary(report, figures, tracking)
         if args.report:
             data = report.as_dict()
+            if tracking is not None:
+                data["tracking"] = tracking.as_dict()
             data["figures"] = [str(path) for path in figures]
             _write_json(args.report, data)
         return 0
@@ -127,22 +144,28 @@ def _system(args: argparse.Namespace) -> int:
             rclpy.shutdown()
 
 
-def _figures(args: argparse.Namespace, client, report) -> list[Path]:
-    from canfield_ros.plotting import plot_pointing_timeline, plot_reduced_workspace
+def _figures(args: argparse.Namespace, client, report, tracking=None) -> list[Path]:
+    from canfield_ros.plotting import plot_pointing_timeline, plot_reduced_workspace, plot_tracking_passes
     from canfield_ros.workspace import nominal_workspace, reduced_workspace
 
     geometry, limits = load_geometry_and_limits()
     out = Path(args.out)
     reduced = reduced_workspace(geometry, limits, report.stuck_motor, report.stuck_angle)
     nominal = nominal_workspace(geometry, limits, reduced.grid)
-    return [
+    figures = [
         plot_reduced_workspace(out / "workspace_nominal_vs_reduced.png", geometry, reduced, nominal),
         plot_pointing_timeline(out / "pointing_timeline.png", client.statuses, client.pointing_log,
                                report.timeline),
     ]
+    if tracking is not None:
+        figures.append(plot_tracking_passes(
+            out / "tracking_passes.png", tracking.runs["normal"], tracking.runs["degraded"],
+            tracking.degraded["stuck_motor"], tracking.degraded["jam_time_s"],
+            tracking.degraded["detected_time_s"]))
+    return figures
 
 
-def _summary(report, figures: Sequence[Path]) -> None:
+def _summary(report, figures: Sequence[Path], tracking=None) -> None:
     reached = [t for t in report.degraded_targets if t.get("error_rad") is not None]
     projected = [t for t in reached if t["projected"]]
     lines = [
@@ -159,6 +182,14 @@ def _summary(report, figures: Sequence[Path]) -> None:
         f"{max((t['error_rad'] for t in reached), default=float('nan')):.4f} rad",
         f"  scenario time {report.duration_s:.1f} s",
     ]
+    if tracking is not None:
+        normal, degraded = tracking.normal, tracking.degraded
+        lines += [
+            f"  tracking a pass at {math.degrees(tracking.rate):.2f} deg/s: normal mode max error "
+            f"{normal['max_error_rad']:.2e} rad, RMS {normal['rms_error_rad']:.2e} rad",
+            f"  the same pass with motor {degraded['stuck_motor']} stuck: max error {degraded['max_error_rad']:.3f} rad "
+            f"(the nearest reachable direction), stuck motor moved {degraded['stuck_motor_motion_rad']:.1e} rad",
+        ]
     lines += [f"  figure: {path}" for path in figures]
     sys.stdout.write("\n".join(lines) + "\n")
 

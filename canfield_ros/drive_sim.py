@@ -357,6 +357,7 @@ class DriveSimulator:
         self._last_send_warning = -math.inf
         self.send_errors = 0
         self.frames_sent = 0
+        self._sync_listeners: list[Callable[[float, tuple[float, ...]], None]] = []
 
     # -- lifetime ----------------------------------------------------------------------
     @property
@@ -468,6 +469,15 @@ class DriveSimulator:
         stamp = msg.timestamp - self._wall_offset
         return min(now, max(stamp, now - 1.0))
 
+    def add_sync_listener(self, listener: Callable[[float, tuple[float, ...]], None]) -> None:
+        """Call ``listener(time, true_angles)`` at every SYNC, with the simulator's clock time
+        of the SYNC (s) and the true base angle of each drive then (rad, motor 1 first).
+
+        For measurements on the ground truth (the tracking benchmark): it runs in the
+        receive thread under the simulator's lock, so it must be quick.
+        """
+        self._sync_listeners.append(listener)
+
     def _on_sync_frame(self, msg: can.Message) -> None:
         with self._lock:
             now = self._frame_time(msg)
@@ -475,6 +485,10 @@ class DriveSimulator:
             for drive in self._drives:
                 frames.extend(drive.on_sync(now))
             self.send(frames)
+            if self._sync_listeners:
+                angles = tuple(drive.true_angle for drive in self._drives)
+                for listener in self._sync_listeners:
+                    listener(now, angles)
 
     def _on_broadcast_frame(self, msg: can.Message) -> None:
         with self._lock:

@@ -13,7 +13,7 @@ import numpy as np
 from canfield_ros.kinematics import Geometry, Limits, forward_kinematics
 from canfield_ros.workspace import NominalWorkspace, ReducedWorkspace
 
-__all__ = ["plot_pointing_timeline", "plot_reduced_workspace", "plot_workspace_panels"]
+__all__ = ["plot_pointing_timeline", "plot_reduced_workspace", "plot_tracking_passes", "plot_workspace_panels"]
 
 
 def _pyplot():
@@ -196,5 +196,56 @@ def plot_pointing_timeline(
     axes[-1].set_xlabel("time [s]")
     figure.suptitle("Commanded against achieved pointing; a motor jams at the red line, "
                     "degraded mode from the black line", fontsize=10)
+    figure.tight_layout()
+    return _save(figure, path, 100)
+
+
+def plot_tracking_passes(path: str | Path, normal, degraded, stuck_motor: int,
+                         jam_time: float, detected_time: float) -> Path:
+    """Commanded (target) against achieved pointing of two passes, and the error over time.
+
+    Parameters
+    ----------
+    path : str or Path
+        Output PNG.
+    normal, degraded : TrackingRun
+        :class:`~canfield_ros.tracking_scenario.TrackingRun` of the pass in normal mode and
+        of the pass in which ``stuck_motor`` jams at ``jam_time`` and is detected at
+        ``detected_time`` (s from the pass start).
+    """
+    plt = _pyplot()
+    figure = plt.figure(figsize=(11, 7.5))
+    sky = figure.add_subplot(2, 2, 1, projection="polar")
+    sky_degraded = figure.add_subplot(2, 2, 2, projection="polar")
+    error_axis = figure.add_subplot(2, 1, 2)
+
+    def sky_curve(axis, directions, **style):
+        tilt = np.degrees(np.arctan2(np.hypot(directions[:, 0], directions[:, 1]), directions[:, 2]))
+        azimuth = np.arctan2(directions[:, 1], directions[:, 0])
+        axis.plot(azimuth, tilt, **style)
+
+    for axis, run, title in ((sky, normal, "normal mode"),
+                             (sky_degraded, degraded, f"motor {stuck_motor} stuck during the pass")):
+        moving = run.times >= run.start
+        sky_curve(axis, run.target[moving], color="tab:orange", lw=2.5, ls="--", label="target (commanded)")
+        sky_curve(axis, run.achieved[moving], color="tab:blue", lw=1.2, label="achieved (ground truth)")
+        axis.set_rmax(70.0)
+        axis.set_title(f"sky view, {title}\n(radius: tilt from the zenith [deg])", fontsize=9)
+        axis.tick_params(labelsize=7)
+    sky.legend(loc="lower left", fontsize=7, bbox_to_anchor=(-0.25, -0.15))
+    for run, label, color in ((normal, "normal mode", "tab:blue"),
+                              (degraded, f"motor {stuck_motor} stuck", "tab:red")):
+        moving = run.times >= run.start
+        error_axis.semilogy(run.times[moving] - run.start, np.maximum(run.error[moving], 1e-9),
+                            color=color, lw=1.0, label=label)
+    error_axis.axvline(jam_time, color="tab:red", lw=0.8, ls=":", label="motor jams")
+    if np.isfinite(detected_time):
+        error_axis.axvline(detected_time, color="black", lw=0.8, ls=":", label="fault detected")
+    error_axis.axhline(1e-4, color="gray", lw=0.6, ls="--", label="0.1 mrad")
+    error_axis.set_xlabel("time from the start of the pass [s]")
+    error_axis.set_ylabel("pointing error [rad]")
+    error_axis.legend(loc="upper right", fontsize=7)
+    figure.suptitle("Tracking a target across the sky: commanded against achieved pointing, and the error",
+                    fontsize=10)
     figure.tight_layout()
     return _save(figure, path, 100)

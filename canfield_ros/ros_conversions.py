@@ -31,7 +31,9 @@ from canfield_ros.validation import show
 __all__ = [
     "seconds_from_time",
     "time_from_seconds",
+    "duration_from_seconds",
     "values_from_joint_state",
+    "points_from_joint_trajectory",
     "direction_from_vector3_stamped",
     "joint_trajectory_message",
     "joint_state_message",
@@ -124,6 +126,14 @@ def time_from_seconds(seconds: float) -> Time:
     return Time(sec=nanoseconds // _NANO, nanosec=nanoseconds % _NANO)
 
 
+def duration_from_seconds(seconds: float) -> Duration:
+    """Float seconds (>= 0) as ``builtin_interfaces/Duration``."""
+    nanoseconds = int(round(seconds * _NANO))
+    if nanoseconds < 0:
+        raise ValueError(f"duration must be >= 0 s, got {show(seconds)}")
+    return Duration(sec=nanoseconds // _NANO, nanosec=nanoseconds % _NANO)
+
+
 def values_from_joint_state(message: JointState, names: Sequence[str]) -> NDArray[np.float64]:
     """The three named values of a command carried in ``JointState.position``.
 
@@ -162,6 +172,61 @@ def values_from_joint_state(message: JointState, names: Sequence[str]) -> NDArra
     if not np.all(np.isfinite(values)):
         raise ValueError(f"{', '.join(names)} must be finite, got {show(values.tolist())}")
     return values
+
+
+def points_from_joint_trajectory(message: JointTrajectory, names: Sequence[str], now: float,
+                                 max_points: int) -> tuple[float, NDArray[np.float64], NDArray[np.float64]]:
+    """The time-stamped points of a trajectory of three named values (``command/track``).
+
+    Parameters
+    ----------
+    message : trajectory_msgs/JointTrajectory
+        ``joint_names`` exactly ``names`` in any order; each point's ``positions`` holds
+        one value per name (velocities, accelerations and efforts are ignored: rates come
+        from the points); ``header.stamp`` is the time of ``time_from_start`` 0, zero
+        for ``now``.
+    names : sequence of str, length 3
+        E.g. ``("tilt", "azimuth", "plunge")``.
+    now : float
+        Clock time (s) that a zero stamp stands for.
+    max_points : int
+        More points are refused before any is read.
+
+    Returns
+    -------
+    start_time : float
+        Clock time of ``time_from_start`` 0, s.
+    times : ndarray, shape (N,)
+        ``time_from_start`` of each point, s.
+    values : ndarray, shape (N, 3)
+        The values in the order of ``names``.
+
+    Raises
+    ------
+    ValueError
+        Too many or no points, wrong or repeated names, a point with the wrong number of
+        values.
+    """
+    count = len(message.points)
+    if count == 0:
+        raise ValueError("the trajectory has no points")
+    if count > max_points:
+        raise ValueError(f"the trajectory has {count} points, more than {max_points}")
+    given = list(message.joint_names)
+    if len(given) != len(names) or sorted(given) != sorted(names):
+        raise ValueError(f"joint_names must be exactly {list(names)} in any order, got {summarize_values(given)}")
+    order = [given.index(name) for name in names]
+    times = np.empty(count)
+    values = np.empty((count, len(names)))
+    for k, point in enumerate(message.points):
+        if len(point.positions) != len(names):
+            raise ValueError(f"point {k} has {len(point.positions)} positions, expected {len(names)} "
+                             f"({', '.join(given)})")
+        times[k] = point.time_from_start.sec + 1e-9 * point.time_from_start.nanosec
+        values[k] = [point.positions[i] for i in order]
+    stamp = message.header.stamp
+    start = now if stamp.sec == 0 and stamp.nanosec == 0 else seconds_from_time(stamp)
+    return start, times, values
 
 
 def direction_from_vector3_stamped(message: Vector3Stamped, base_frame_id: str) -> NDArray[np.float64]:

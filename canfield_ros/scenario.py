@@ -23,11 +23,13 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter, parameter_value_to_python
 from sensor_msgs.msg import JointState, PointCloud2
 from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from canfield_ros import kinematics as kin
 from canfield_ros.config import load_geometry_and_limits
 from canfield_ros.qos import COMMAND_QOS, FEEDBACK_QOS, LATCHED_QOS
-from canfield_ros.ros_conversions import vector_from_diagnostic_value
+from canfield_ros.ros_conversions import (duration_from_seconds, time_from_seconds,
+                                          vector_from_diagnostic_value)
 from canfield_ros.drive_sim import DriveSimulator
 
 __all__ = [
@@ -38,6 +40,7 @@ __all__ = [
     "ScenarioReport",
     "ScenarioClient",
     "run_failure_scenario",
+    "call_until_success",
 ]
 
 
@@ -61,7 +64,9 @@ class SimulatorInjector:
         self._simulator = simulator
 
     def inject_blockage(self, motor: int, angle: float, reported: bool) -> None:
-        self._simulator.drive(motor).inject_blockage(angle=angle, reported=reported)
+        """``angle`` NaN: jammed where the motor is now (as :class:`ParameterInjector`)."""
+        where = None if math.isnan(angle) else angle
+        self._simulator.drive(motor).inject_blockage(angle=where, reported=reported)
 
     def clear_blockage(self, motor: int) -> None:
         self._simulator.drive(motor).clear_blockage()
@@ -96,6 +101,9 @@ class ScenarioClient(Node):
             for scheme in ("base_angles", "tpp", "pointing")
         }
         self._direction = self.create_publisher(Vector3Stamped, "command/direction", COMMAND_QOS)
+        self._track = self.create_publisher(JointTrajectory, "command/track", COMMAND_QOS)
+        self.tracking_log: list[tuple[float, list[float]]] = []  # time.time(), state/tracking
+        self.create_subscription(JointState, "state/tracking", self._on_tracking, FEEDBACK_QOS)
         self.create_subscription(JointState, "state/pointing", self._on_pointing,
                                  FEEDBACK_QOS)
         self.create_subscription(JointState, "joint_states", self._on_joints,
@@ -115,6 +123,11 @@ class ScenarioClient(Node):
     def _on_joints(self, message: JointState) -> None:
         with self._lock:
             self.joint_log.append((time.monotonic(), list(message.position)))
+
+    def _on_tracking(self, message: JointState) -> None:
+        with self._lock:
+            stamp = message.header.stamp
+            self.tracking_log.append((stamp.sec + 1e-9 * stamp.nanosec, list(message.position)))
 
     def _on_status(self, message: DiagnosticStatus) -> None:
         with self._lock:
@@ -171,6 +184,26 @@ class ScenarioClient(Node):
         message.vector.x, message.vector.y, message.vector.z = (float(v) for v in vector)
         self._mark_status()
         self._direction.publish(message)
+        return time.monotonic()
+
+    def command_track(self, start_time: float, times: Sequence[float],
+                      poses: Sequence[Sequence[float]]) -> float:
+        """Publish a target trajectory on ``command/track``.
+
+        ``start_time`` is the ROS time (s, the system clock) of ``time_from_start`` 0,
+        ``times`` the points' ``time_from_start`` (s), ``poses`` their
+        ``(tilt, azimuth, plunge)``. Returns the time it was sent (monotonic).
+        """
+        message = JointTrajectory()
+        message.header.stamp = time_from_seconds(start_time)
+        message.joint_names = ["tilt", "azimuth", "plunge"]
+        for t, pose in zip(times, poses):
+            point = JointTrajectoryPoint()
+            point.positions = [float(v) for v in pose]
+            point.time_from_start = duration_from_seconds(float(t))
+            message.points.append(point)
+        self._mark_status()
+        self._track.publish(message)
         return time.monotonic()
 
     def _mark_status(self) -> None:
@@ -301,7 +334,8 @@ def _point_and_measure(client: ScenarioClient, send: Callable[[], float], what: 
     return status, error
 
 
-def _call_until_success(client: ScenarioClient, service: str, timeout: float) -> None:
+def call_until_success(client: ScenarioClient, service: str, timeout: float) -> None:
+    """Call a Trigger service until it succeeds (RuntimeError after ``timeout`` s)."""
     deadline = time.monotonic() + timeout
     while True:
         try:
@@ -454,7 +488,7 @@ def run_failure_scenario(
     injector.clear_blockage(motor)
     client.call("can_bridge/recover", timeout=10.0)
     # The monitor clears the fault only once the drive's feedback is healthy again.
-    _call_until_success(client, "clear_fault", timeout=3.0)
+    call_until_success(client, "clear_fault", timeout=3.0)
     client.wait_for(lambda: client.faults[-1][1].level == DiagnosticStatus.OK, 3.0,
                     "the fault to clear")
     time.sleep(0.2)

@@ -19,3 +19,7 @@
     state_rate: 50.0                # largest rate of state/pose, state/pointing, state/tpp [Hz]
     marker_rate: 10.0               # RViz markers [Hz], 0 = off
     stuck_angle_tolerance: 0.02     # degraded mode: commanded vs stuck angle [rad]
+    # Tracking a moving target (command/track, stamped command/direction samples).
+    track_extrapolation: 0.5        # the target goes on this long past its last point [s]
+    track_horizon: 0.5              # each published base-angle trajectory reaches this far ahead [s]
+    track_update_period: 0.1        # period of those trajectories [s] (read-only)

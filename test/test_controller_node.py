@@ -264,6 +264,10 @@ def test_every_scheme_ends_at_the_core_answer(system):
     # fake bridge's joint_states).
     s.probe.pointing.clear()
     wait_until_idle(s, message)
+    # The state measured after the end of the motion (on a loaded machine the last message
+    # received when the clock passed the end can still be one from before it).
+    end = seconds_from_time(message.header.stamp) + arrays(message)[0][-1]
+    assert s.spin(lambda: s.probe.pointing and seconds_from_time(s.probe.pointing[-1].header.stamp) > end, 5.0)
     plunges = np.array([m.position[2] for m in s.probe.pointing])
     assert plunges.size > 5
     np.testing.assert_allclose(plunges, 0.085, atol=1e-6)
