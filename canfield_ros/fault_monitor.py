@@ -93,7 +93,8 @@ from canfield_ros.workspace_msgs import (format_range, marker_from_points,
                                          point_cloud_from_points, workspace_points,
                                          workspace_summary)
 
-__all__ = ['FaultMonitorNode', 'main', 'DEFAULT_PARAMETERS', 'FAULT_VALUE_KEYS', 'JOINT_NAMES']
+__all__ = ['FaultMonitorNode', 'main', 'DEFAULT_PARAMETERS', 'FAULT_VALUE_KEYS', 'JOINT_NAMES',
+           'parameter_descriptors']
 
 #: Joint names of the bridge's JointState messages, motor 1 first.
 JOINT_NAMES = ('theta1', 'theta2', 'theta3')
@@ -155,7 +156,9 @@ _FAULT_COLOR = (1.0, 0.45, 0.0, 0.9)
 
 
 
-def _descriptors() -> dict[str, ParameterDescriptor]:
+def parameter_descriptors() -> dict[str, ParameterDescriptor]:
+    """The descriptor of every parameter the node declares, by name (description, range,
+    read-only), as :data:`DEFAULT_PARAMETERS` names them."""
     descriptors = {name: parameter_descriptor(_THRESHOLD_DESCRIPTIONS[name],
                                      float_range=StallThresholds.ranges()[name])
                    for name in _THRESHOLD_NAMES}
@@ -213,7 +216,7 @@ class FaultMonitorNode(Node):
     def __init__(self, *, node_name: str = 'fault_monitor', namespace: str = '/canfield',
                  **kwargs: Any) -> None:
         super().__init__(node_name, namespace=namespace, **kwargs)
-        descriptors = _descriptors()
+        descriptors = parameter_descriptors()
         for name, default in DEFAULT_PARAMETERS.items():
             self.declare_parameter(name, default, descriptors[name])
         values = {name: self.get_parameter(name).value for name in DEFAULT_PARAMETERS}
