@@ -160,6 +160,10 @@ _DIRECTION_SAMPLES = 3
 #: A stamped direction sample more than this after the previous one (s) starts a new target.
 _DIRECTION_SAMPLE_GAP = 1.0
 
+#: A target trajectory may start at most this long after it is received (s): the joint
+#: points at its first point and waits until then.
+_LONGEST_TRACK_WAIT = 60.0
+
 #: Names of ``state/tracking`` (sensor_msgs/JointState ``position``): the target, what is
 #: commanded (the target or its projection), the measured pointing, the angle between the
 #: target and the measured direction, between the commanded and the measured one, and
@@ -651,6 +655,15 @@ class ControllerNode(Node):
             self._reject("track", summary, str(error))
             return
         summary = f"{summary} over {float(times[-1] - times[0]):.3f} s"
+        now = self._now()
+        if track.end_time < now:
+            self._reject("track", summary, f"the trajectory ended {now - track.end_time:.3f} s ago "
+                         "(header.stamp + the last time_from_start + track_extrapolation is in the past)")
+            return
+        if track.start_time + float(track.times[0]) > now + _LONGEST_TRACK_WAIT:
+            self._reject("track", summary, f"the trajectory starts {track.start_time + float(track.times[0]) - now:.1f} s "
+                         f"from now, more than {_LONGEST_TRACK_WAIT:g} s")
+            return
         self._start_tracking("track", summary, track, received_time_ns(info))
 
     def _start_tracking(self, scheme: str, command: str, track: Any, received_ns: int | None) -> None:

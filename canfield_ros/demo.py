@@ -123,9 +123,8 @@ def _system(args: argparse.Namespace) -> int:
             if not args.pass_duration >= 4.0:
                 raise ValueError(f"--pass-duration must be at least 4 s, got {args.pass_duration:g}")
             sys.stdout.write("canfield-demo: the tracking act\n")
-            geometry, _ = load_geometry_and_limits()
-            tracking = run_tracking_act(client, recorder, injector, geometry, args.pass_duration,
-                                        stuck_motor=options.stuck_motor, log=say)
+            tracking = run_tracking_act(client, recorder, injector, system.controller.planner.settings,
+                                        args.pass_duration, stuck_motor=options.stuck_motor, log=say)
         figures = _figures(args, client, report, tracking)
         _summary(report, figures, tracking)
         if args.report:
@@ -187,8 +186,9 @@ def _summary(report, figures: Sequence[Path], tracking=None) -> None:
         lines += [
             f"  tracking a pass at {math.degrees(tracking.rate):.2f} deg/s: normal mode max error "
             f"{normal['max_error_rad']:.2e} rad, RMS {normal['rms_error_rad']:.2e} rad",
-            f"  the same pass with motor {degraded['stuck_motor']} stuck: max error {degraded['max_error_rad']:.3f} rad "
-            f"(the nearest reachable direction), stuck motor moved {degraded['stuck_motor_motion_rad']:.1e} rad",
+            f"  the same pass with motor {degraded['stuck_motor']} stuck: error to the target max "
+            f"{degraded['max_error_rad']:.3f} rad; to the nearest reachable direction RMS "
+            f"{degraded['rms_tracking_error_rad']:.1e} rad; stuck motor moved {degraded['stuck_motor_motion_rad']:.1e} rad",
         ]
     lines += [f"  figure: {path}" for path in figures]
     sys.stdout.write("\n".join(lines) + "\n")

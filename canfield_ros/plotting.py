@@ -227,7 +227,11 @@ def plot_tracking_passes(path: str | Path, normal, degraded, stuck_motor: int,
     for axis, run, title in ((sky, normal, "normal mode"),
                              (sky_degraded, degraded, f"motor {stuck_motor} stuck during the pass")):
         moving = run.times >= run.start
-        sky_curve(axis, run.target[moving], color="tab:orange", lw=2.5, ls="--", label="target (commanded)")
+        sky_curve(axis, run.target[moving], color="tab:orange", lw=2.5, ls="--", label="target")
+        commanded = moving & np.all(np.isfinite(run.commanded), axis=-1)
+        if np.any(commanded):
+            sky_curve(axis, run.commanded[commanded], color="tab:green", lw=1.5, ls=":",
+                      label="commanded (nearest admissible)")
         sky_curve(axis, run.achieved[moving], color="tab:blue", lw=1.2, label="achieved (ground truth)")
         axis.set_rmax(70.0)
         axis.set_title(f"sky view, {title}\n(radius: tilt from the zenith [deg])", fontsize=9)
@@ -237,7 +241,14 @@ def plot_tracking_passes(path: str | Path, normal, degraded, stuck_motor: int,
                               (degraded, f"motor {stuck_motor} stuck", "tab:red")):
         moving = run.times >= run.start
         error_axis.semilogy(run.times[moving] - run.start, np.maximum(run.error[moving], 1e-9),
-                            color=color, lw=1.0, label=label)
+                            color=color, lw=1.0, label=f"{label}: to the target")
+        with np.errstate(invalid="ignore"):
+            cross = np.linalg.norm(np.cross(run.commanded, run.achieved), axis=-1)
+            dot = np.sum(run.commanded * run.achieved, axis=-1)
+            tracking = np.arctan2(cross, dot)
+        shown = moving & np.isfinite(tracking)
+        error_axis.semilogy(run.times[shown] - run.start, np.maximum(tracking[shown], 1e-9), color=color,
+                            lw=0.6, ls="--", alpha=0.7, label=f"{label}: to what is commanded")
     error_axis.axvline(jam_time, color="tab:red", lw=0.8, ls=":", label="motor jams")
     if np.isfinite(detected_time):
         error_axis.axvline(detected_time, color="black", lw=0.8, ls=":", label="fault detected")

@@ -129,6 +129,12 @@ class ScenarioClient(Node):
             stamp = message.header.stamp
             self.tracking_log.append((stamp.sec + 1e-9 * stamp.nanosec, list(message.position)))
 
+    def tracking_states(self) -> list[tuple[float, list[float]]]:
+        """A copy of the ``state/tracking`` messages received: (stamp s, values in the
+        order of ``controller.TRACKING_STATE_NAMES``)."""
+        with self._lock:
+            return list(self.tracking_log)
+
     def _on_status(self, message: DiagnosticStatus) -> None:
         with self._lock:
             self.statuses.append((time.monotonic(), message))

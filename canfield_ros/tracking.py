@@ -69,6 +69,7 @@ __all__ = [
     "Tracker",
     "make_target_track",
     "base_angle_rates",
+    "admissible_poses",
     "pointing_error",
 ]
 
@@ -352,6 +353,38 @@ def base_angle_rates(geometry, base_angles: ArrayLike, direction: ArrayLike, dir
     with np.errstate(divide="ignore", invalid="ignore"):
         rates = -f_time / f_theta
     return np.where(np.abs(f_theta) > 1e-12, rates, np.nan)
+
+
+def admissible_poses(settings: PlannerSettings, poses: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Knee-out base angles of poses and whether each is admissible in normal mode.
+
+    Admissible: reachable within the motor and plunge limits, tilt at most ``max_tilt``,
+    every arm's reach margin at least ``min_reach_margin`` and the condition number at most
+    ``max_condition_number``, each with a small clearance, so that a slew from there is
+    accepted too.
+
+    Parameters
+    ----------
+    settings : PlannerSettings
+    poses : array_like, shape (M, 3)
+        ``(tilt, azimuth, plunge)``.
+
+    Returns
+    -------
+    base_angles : ndarray, shape (M, 3)
+        rad, ``nan`` where unreachable.
+    admissible : ndarray of bool, shape (M,)
+    """
+    poses = np.asarray(poses, dtype=float).reshape(-1, 3)
+    ik = base_angles_from_pointing(settings.geometry, poses, limits=settings.limits)
+    theta = np.array(ik.base_angles, dtype=float)
+    ok = np.array(ik.reachable, dtype=bool) & (poses[:, 0] <= settings.max_tilt - _CLEARANCE)
+    if np.any(ok):
+        margin, cond = singularity_measures(settings.geometry, theta[ok], poses[ok])
+        passed = (np.min(margin, axis=-1) >= settings.min_reach_margin + _CLEARANCE) & (
+            cond <= settings.max_condition_number * (1.0 - _CLEARANCE))
+        ok[np.flatnonzero(ok)[~passed]] = False
+    return theta, ok
 
 
 # --------------------------------------------------------------------------------------
@@ -713,19 +746,11 @@ class Tracker:
     def _admissible(self, tilt: NDArray[np.float64], azimuth: NDArray[np.float64], plunge: NDArray[np.float64],
                     checks: bool = True) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
         """Knee-out base angles and whether each pose passes every check of a slew."""
-        settings = self._settings
-        poses = np.stack([tilt, azimuth, plunge], axis=-1)
-        ik = base_angles_from_pointing(settings.geometry, poses, limits=settings.limits)
-        theta = np.array(ik.base_angles, dtype=float)
-        ok = np.array(ik.reachable, dtype=bool)
-        if checks:
-            ok &= tilt <= settings.max_tilt - _CLEARANCE
-            if np.any(ok):
-                margin, cond = singularity_measures(settings.geometry, np.nan_to_num(theta[ok], nan=1.0), poses[ok])
-                passed = (np.min(margin, axis=-1) >= settings.min_reach_margin + _CLEARANCE) & (
-                    cond <= settings.max_condition_number * (1.0 - _CLEARANCE))
-                ok[np.flatnonzero(ok)[~passed]] = False
-        return theta, ok
+        if not checks:
+            poses = np.stack([tilt, azimuth, plunge], axis=-1)
+            ik = base_angles_from_pointing(self._settings.geometry, poses, limits=self._settings.limits)
+            return np.array(ik.base_angles, dtype=float), np.array(ik.reachable, dtype=bool)
+        return admissible_poses(self._settings, np.stack([tilt, azimuth, plunge], axis=-1))
 
     def _largest_admissible_tilt(self, tilt: NDArray[np.float64], azimuth: NDArray[np.float64],
                                  plunge: NDArray[np.float64]) -> NDArray[np.float64]:

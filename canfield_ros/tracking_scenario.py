@@ -24,7 +24,8 @@ from numpy.typing import NDArray
 from canfield_ros import kinematics as kin
 from canfield_ros.drive_sim import DriveSimulator
 from canfield_ros.scenario import ScenarioClient, call_until_success
-from canfield_ros.tracking import pointing_error
+from canfield_ros.motion_planner import PlannerSettings
+from canfield_ros.tracking import admissible_poses, pointing_error
 
 __all__ = [
     "GreatCircle",
@@ -170,6 +171,13 @@ class TrackingRun:
         Angle between them, rad.
     start : float
         When the target started moving, s.
+    admissible : ndarray of bool, shape (M,)
+        Whether the target was admissible in normal mode then
+        (:func:`~canfield_ros.tracking.admissible_poses`); elsewhere the controller tracks
+        its nearest admissible direction.
+    commanded : ndarray, shape (M, 3)
+        What the controller commanded then (``state/tracking``'s ``tracked_*``, the latest
+        before each sample; ``nan`` before the first).
     """
 
     times: NDArray[np.float64]
@@ -178,13 +186,20 @@ class TrackingRun:
     base_angles: NDArray[np.float64]
     error: NDArray[np.float64]
     start: float
+    admissible: NDArray[np.bool_]
+    commanded: NDArray[np.float64]
 
-    def after(self, delay: float) -> NDArray[np.float64]:
-        """Errors from ``delay`` s after the start on (the steady state), rad."""
-        return self.error[self.times >= self.start + delay]
+    def after(self, delay: float, admissible_only: bool = True) -> NDArray[np.float64]:
+        """Errors from ``delay`` s after the start on (the steady state), rad; by default
+        only where the target was admissible."""
+        keep = self.times >= self.start + delay
+        if admissible_only:
+            keep &= self.admissible
+        return self.error[keep]
 
     def steady_state(self, delay: float = 2.0) -> tuple[float, float]:
-        """(max, RMS) error from ``delay`` s after the start on, rad."""
+        """(max, RMS) error from ``delay`` s after the start on, where the target was
+        admissible, rad."""
         errors = self.after(delay)
         if errors.size == 0:
             return math.nan, math.nan
@@ -212,15 +227,31 @@ def point_at(client: ScenarioClient, pose: Sequence[float]) -> None:
     client.settle(status)
 
 
-def _finish(recorder: GroundTruthRecorder, geometry: kin.Geometry, circle: GreatCircle,
-            start: float) -> TrackingRun:
+def _finish(client: ScenarioClient, recorder: GroundTruthRecorder, settings: PlannerSettings,
+            circle: GreatCircle, start: float, plunge: float) -> TrackingRun:
     times, angles = recorder.stop()
     if times.size == 0:
         raise RuntimeError("no ground truth recorded: is the simulator running?")
     target = circle.directions(times)
-    fk = kin.forward_kinematics(geometry, angles)
+    fk = kin.forward_kinematics(settings.geometry, angles)
     achieved = np.asarray(fk.pointing, dtype=float)
-    return TrackingRun(times, target, achieved, angles, pointing_error(target, achieved), start)
+    _, admissible = admissible_poses(settings, circle.poses(times, plunge))
+    commanded = np.full((times.size, 3), np.nan)
+    log = [(t, values) for t, values in client.tracking_states() if t >= times[0] - 1.0]
+    if len(log) >= 2:
+        # state/tracking comes at state_rate: interpolate between its samples (directions,
+        # renormalised), or the staleness of the last one would be taken for an error.
+        stamps = np.array([t for t, _ in log])
+        tracked = np.array([values[3:5] for _, values in log], dtype=float)
+        directions = kin.direction_from_tilt_azimuth(tracked[:, 0], tracked[:, 1])
+        index = np.searchsorted(stamps, times, side="right") - 1
+        known = (index >= 0) & (index < stamps.size - 1)
+        k = index[known]
+        weight = ((times[known] - stamps[k]) / (stamps[k + 1] - stamps[k]))[:, None]
+        blended = (1.0 - weight) * directions[k] + weight * directions[k + 1]
+        commanded[known] = blended / np.linalg.norm(blended, axis=-1, keepdims=True)
+    return TrackingRun(times, target, achieved, angles, pointing_error(target, achieved), start, admissible,
+                       commanded)
 
 
 def _wait_until(clock_time: float) -> None:
@@ -232,7 +263,7 @@ def _wait_until(clock_time: float) -> None:
 
 
 def track_with_one_trajectory(client: ScenarioClient, recorder: GroundTruthRecorder,
-                              geometry: kin.Geometry, circle: GreatCircle, duration: float,
+                              settings: PlannerSettings, circle: GreatCircle, duration: float,
                               plunge: float = 0.09, point_period: float = 0.5,
                               lead: float = 0.3, during: Callable[[float], None] | None = None
                               ) -> TrackingRun:
@@ -257,10 +288,10 @@ def track_with_one_trajectory(client: ScenarioClient, recorder: GroundTruthRecor
         if during is not None:
             during(time.time() - start)
         time.sleep(0.05)
-    return _finish(recorder, geometry, circle, start)
+    return _finish(client, recorder, settings, circle, start, plunge)
 
 
-def track_with_stream(client: ScenarioClient, recorder: GroundTruthRecorder, geometry: kin.Geometry,
+def track_with_stream(client: ScenarioClient, recorder: GroundTruthRecorder, settings: PlannerSettings,
                       circle: GreatCircle, duration: float, plunge: float = 0.09,
                       update_period: float = 0.1, segment: float = 0.3, point_period: float = 0.05,
                       lead: float = 0.3) -> TrackingRun:
@@ -289,7 +320,7 @@ def track_with_stream(client: ScenarioClient, recorder: GroundTruthRecorder, geo
             first = False
         next_send += update_period
         _wait_until(max(next_send, time.time()))
-    return _finish(recorder, geometry, circle, start)
+    return _finish(client, recorder, settings, circle, start, plunge)
 
 
 # --------------------------------------------------------------------------------------
@@ -307,11 +338,14 @@ class TrackingActReport:
     rate : float
         The target's angular rate, rad/s.
     normal : dict
-        ``max_error_rad`` and ``rms_error_rad`` after ``settle`` s, ``acquisition_s``.
+        ``max_error_rad`` and ``rms_error_rad`` after ``settle_s`` where the target is
+        admissible, ``fraction_beyond_workspace`` of the pass.
     degraded : dict
-        The same over the part of the pass after the fault was detected, plus
-        ``stuck_motor``, ``jam_time_s`` and ``detected_time_s`` (from the pass start) and
-        ``stuck_motor_motion_rad`` after the jam.
+        ``max_error_rad`` / ``rms_error_rad`` to the target and ``max_tracking_error_rad``
+        / ``rms_tracking_error_rad`` to what was commanded (its nearest reachable
+        direction) from 1 s after the fault was detected, ``stuck_motor``, ``jam_time_s``
+        and ``detected_time_s`` (from the pass start) and ``stuck_motor_motion_rad`` after
+        the jam.
     runs : dict of str to TrackingRun
         ``normal`` and ``degraded``, for the figure.
     """
@@ -328,7 +362,7 @@ class TrackingActReport:
 
 
 def run_tracking_act(client: ScenarioClient, recorder: GroundTruthRecorder, injector,
-                     geometry: kin.Geometry, pass_duration: float = 20.0, stuck_motor: int = 2,
+                     settings: PlannerSettings, pass_duration: float = 20.0, stuck_motor: int = 2,
                      jam_fraction: float = 0.2, plunge: float = 0.09,
                      log: Callable[[str], None] = lambda line: None) -> TrackingActReport:
     """A target passes across the sky (rises near the horizon, passes near the zenith,
@@ -344,11 +378,13 @@ def run_tracking_act(client: ScenarioClient, recorder: GroundTruthRecorder, inje
     settle = 2.0
 
     point_at(client, start_pose)
-    normal = track_with_one_trajectory(client, recorder, geometry, circle, pass_duration, plunge)
+    normal = track_with_one_trajectory(client, recorder, settings, circle, pass_duration, plunge)
     normal_max, normal_rms = normal.steady_state(settle)
+    outside = float(np.mean(~normal.admissible[normal.times >= normal.start]))
     log(f"tracking pass ({pass_duration:.0f} s at {math.degrees(circle.rate):.2f} deg/s, through "
         f"{math.degrees(0.03):.1f} deg from the zenith): max error {normal_max:.2e} rad, RMS {normal_rms:.2e} rad "
-        f"after {settle:.0f} s, within 1 mrad after {normal.acquisition_time():.2f} s")
+        f"after {settle:.0f} s where the target is admissible ({100 * outside:.0f}% of the pass is beyond the "
+        f"workspace's edge near the horizon: its nearest admissible direction is tracked there)")
     time.sleep(1.0)   # the end of the pass: extrapolation, then holding
 
     point_at(client, start_pose)
@@ -364,7 +400,7 @@ def run_tracking_act(client: ScenarioClient, recorder: GroundTruthRecorder, inje
                 for _, f in client.faults[faults_before:]):
             state["detected"] = elapsed
 
-    degraded = track_with_one_trajectory(client, recorder, geometry, circle, pass_duration, plunge,
+    degraded = track_with_one_trajectory(client, recorder, settings, circle, pass_duration, plunge,
                                          during=jam_when_due)
     if state["jammed"] is None:
         raise RuntimeError("the pass ended before the motor was jammed")
@@ -374,18 +410,24 @@ def run_tracking_act(client: ScenarioClient, recorder: GroundTruthRecorder, inje
     jam_index = np.searchsorted(degraded.times, degraded.start + state["jammed"])
     stuck_motion = float(np.ptp(degraded.base_angles[jam_index:, stuck_motor - 1])) if jam_index < degraded.times.size \
         else math.nan
+    tracking_errors = pointing_error(degraded.commanded[after], degraded.achieved[after])
+    tracking_errors = tracking_errors[np.isfinite(tracking_errors)]
     degraded_figures = {
         "stuck_motor": stuck_motor,
         "jam_time_s": state["jammed"],
         "detected_time_s": detected,
         "max_error_rad": float(np.max(errors)) if errors.size else math.nan,
         "rms_error_rad": float(np.sqrt(np.mean(errors ** 2))) if errors.size else math.nan,
+        "max_tracking_error_rad": float(np.max(tracking_errors)) if tracking_errors.size else math.nan,
+        "rms_tracking_error_rad": (float(np.sqrt(np.mean(tracking_errors ** 2))) if tracking_errors.size
+                                   else math.nan),
         "stuck_motor_motion_rad": stuck_motion,
     }
     log(f"the same pass, motor {stuck_motor} jamming {state['jammed']:.1f} s in (silent): detected "
-        f"{detected - state['jammed']:.2f} s later, then tracked with two motors: max error "
-        f"{degraded_figures['max_error_rad']:.3f} rad, RMS {degraded_figures['rms_error_rad']:.3f} rad "
-        f"(the nearest reachable direction), motor {stuck_motor} moved {stuck_motion:.1e} rad")
+        f"{detected - state['jammed']:.2f} s later, then tracked with two motors: error to the target max "
+        f"{degraded_figures['max_error_rad']:.3f} rad, RMS {degraded_figures['rms_error_rad']:.3f} rad (it leaves "
+        f"the reduced workspace), to the nearest reachable direction commanded RMS "
+        f"{degraded_figures['rms_tracking_error_rad']:.1e} rad; motor {stuck_motor} moved {stuck_motion:.1e} rad")
 
     injector.clear_blockage(stuck_motor)
     client.call("can_bridge/recover", timeout=10.0)
@@ -398,6 +440,6 @@ def run_tracking_act(client: ScenarioClient, recorder: GroundTruthRecorder, inje
     log("recovered and homed")
     return TrackingActReport(
         pass_duration, circle.rate,
-        {"max_error_rad": normal_max, "rms_error_rad": normal_rms, "acquisition_s": normal.acquisition_time(),
-         "settle_s": settle},
+        {"max_error_rad": normal_max, "rms_error_rad": normal_rms, "settle_s": settle,
+         "fraction_beyond_workspace": outside},
         degraded_figures, {"normal": normal, "degraded": degraded})

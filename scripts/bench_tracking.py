@@ -60,7 +60,6 @@ def measure(feedforward: bool, args: argparse.Namespace) -> dict:
     import rclpy
 
     from canfield_ros.bringup import CanfieldSystem
-    from canfield_ros.config import load_geometry_and_limits
     from canfield_ros.scenario import ScenarioClient
     from canfield_ros.tracking_scenario import (GreatCircle, GroundTruthRecorder, point_at,
                                                 track_with_one_trajectory, track_with_stream)
@@ -70,7 +69,7 @@ def measure(feedforward: bool, args: argparse.Namespace) -> dict:
     client = ScenarioClient()
     system.add_node(client)
     system.start()
-    geometry, _ = load_geometry_and_limits()
+    settings = system.controller.planner.settings
     recorder = GroundTruthRecorder(system.drive_sim.simulator)
     results: dict = {'rates': {}}
 
@@ -85,23 +84,23 @@ def measure(feedforward: bool, args: argparse.Namespace) -> dict:
             circle = GreatCircle.through(0.35, 0.3, 0.8, math.radians(rate_deg))
             point_at(client, circle.poses([0.0], 0.09)[0])
             before = missed()
-            run = track_with_one_trajectory(client, recorder, geometry, circle, args.duration)
+            run = track_with_one_trajectory(client, recorder, settings, circle, args.duration)
             results['rates'][rate_deg] = dict(figures(run, args.settle), missed=missed() - before,
                                               acquisition=run.acquisition_time(1e-3))
         # Acquisition from rest, 0.05 rad off the target's start, onto 3 deg/s.
         circle = GreatCircle.through(0.35, 0.3, 0.8, math.radians(3.0))
         start_pose = circle.poses([0.0], 0.09)[0]
         point_at(client, [start_pose[0] + 0.05, start_pose[1], 0.09])
-        run = track_with_one_trajectory(client, recorder, geometry, circle, 4.0)
+        run = track_with_one_trajectory(client, recorder, settings, circle, 4.0)
         results['acquisition_offset'] = run.acquisition_time(1e-3)
         # One long trajectory against a 10 Hz stream of short ones, same target.
         point_at(client, start_pose)
         before = missed()
-        long_run = track_with_one_trajectory(client, recorder, geometry, circle, args.duration)
+        long_run = track_with_one_trajectory(client, recorder, settings, circle, args.duration)
         results['long'] = dict(figures(long_run, args.settle), missed=missed() - before)
         point_at(client, start_pose)
         before = missed()
-        stream_run = track_with_stream(client, recorder, geometry, circle, args.duration)
+        stream_run = track_with_stream(client, recorder, settings, circle, args.duration)
         results['stream'] = dict(figures(stream_run, args.settle), missed=missed() - before)
     finally:
         system.shutdown()

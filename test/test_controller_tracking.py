@@ -193,6 +193,8 @@ def test_stamped_direction_samples_are_a_moving_target(s):
     ("names", "joint_names must be exactly"),
     ("short point", "point 1 has 2 positions"),
     ("empty", "no points"),
+    ("past", "ended"),
+    ("far future", "starts"),
 ])
 def test_bad_tracks_are_refused_with_the_reason(s, case, reason):
     base = [0.3, 0.5, PLUNGE]
@@ -211,9 +213,14 @@ def test_bad_tracks_are_refused_with_the_reason(s, case, reason):
         poses = [base, [0.3, 0.5], base]
     elif case == "empty":
         times, poses = [], []
+    stamp = 0.0
+    if case == "past":
+        stamp = now(s) - 10.0
+    elif case == "far future":
+        stamp = now(s) + 3600.0
     count = len(s.probe.statuses)
     trajectories = len(s.probe.trajectories)
-    s.probe.send_track(0.0, times, poses, names)
+    s.probe.send_track(stamp, times, poses, names)
     reply = answer(s, count)
     assert reply["result"] == "rejected", reply
     assert reason in reply["reason"], reply["reason"]

@@ -50,7 +50,8 @@ def test_main_job_runs_the_failure_scenario(tmp_path):
     """
     report = tmp_path / "report.json"
     done = subprocess.run(
-        [EXECUTABLE, "--out", str(tmp_path), "--report", str(report), "--motor", "3"],
+        [EXECUTABLE, "--out", str(tmp_path), "--report", str(report), "--motor", "3",
+         "--pass-duration", "10"],
         capture_output=True, text=True, timeout=240,
     )
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
@@ -71,5 +72,13 @@ def test_main_job_runs_the_failure_scenario(tmp_path):
         assert target["stuck_motor_motion_rad"] <= 1e-6  # the stuck motor never moved
         if not target["projected"]:
             assert target["error_rad"] <= 1e-4
+    # The tracking act: a pass across the sky in normal mode, then with the motor stuck.
+    tracking = data["tracking"]
+    assert tracking["normal"]["rms_error_rad"] < 0.01     # loose: the figures are the benchmark's
+    degraded = tracking["degraded"]
+    assert degraded["stuck_motor"] == 3
+    assert degraded["jam_time_s"] < degraded["detected_time_s"] < tracking["pass_duration_s"]
+    assert degraded["stuck_motor_motion_rad"] <= 1e-6     # tracked with the two others only
+    assert any(Path(figure).name == "tracking_passes.png" for figure in data["figures"])
     for figure in data["figures"]:
         assert Path(figure).read_bytes()[:4] == b"\x89PNG"
