@@ -56,3 +56,15 @@ def test_messages_show_numpy_values_as_plain_numbers(provoke, expected):
     message = str(error.value)
     assert 'np.' not in message and 'array(' not in message, message
     assert expected in message, message
+
+
+def test_controller_parameter_refusals_show_plain_numbers():
+    from canfield_ros.controller import DEFAULT_PARAMETERS, settings_from_parameters
+    from canfield_ros.motion_planner import PlannerSettings
+
+    assert isinstance(settings_from_parameters(dict(DEFAULT_PARAMETERS)), PlannerSettings)
+    for home, words in (([np.float64(1.5), 0.0, 0.09], 'home_pointing tilt 1.5 rad'),
+                        ([0.0, np.nan, 0.09], 'home_pointing must be 3 finite numbers')):
+        with pytest.raises(ValueError) as error:
+            settings_from_parameters({**DEFAULT_PARAMETERS, 'home_pointing': home})
+        assert words in str(error.value) and 'np.' not in str(error.value), str(error.value)
