@@ -53,6 +53,7 @@ from canfield_ros import canopen_protocol as cp
 from canfield_ros import drive_description as dd
 from canfield_ros.runner import run_node
 from canfield_ros.parameters import parameter_descriptor
+from canfield_ros.ros_conversions import joint_state_message
 from canfield_ros.qos import FEEDBACK_QOS
 from canfield_ros.can_bus import FrameDispatcher, open_bus
 from canfield_ros.canopen_protocol import Cia402State, MotorUnits, NmtState
@@ -919,15 +920,12 @@ class DriveSimulatorNode(Node):
     def _publish_ground_truth(self) -> None:
         if self._ground_truth_publisher is None:
             return
-        msg = JointState()
-        msg.header.stamp = self.get_clock().now().to_msg()
-        msg.name = list(self._param('joint_names'))
-        for i in range(self._count):
-            drive = self.simulator.drive(i + 1)
-            msg.position.append(drive.true_angle)
-            msg.velocity.append(drive.true_velocity)
-            msg.effort.append(drive.torque_permille / 1000.0 * self._rated_torque[i])
-        self._ground_truth_publisher.publish(msg)
+        drives = [self.simulator.drive(i + 1) for i in range(self._count)]
+        self._ground_truth_publisher.publish(joint_state_message(
+            self._param('joint_names'), [d.true_angle for d in drives],
+            self.get_clock().now().to_msg(), velocities=[d.true_velocity for d in drives],
+            efforts=[d.torque_permille / 1000.0 * rated
+                     for d, rated in zip(drives, self._rated_torque)]))
 
     def destroy_node(self) -> None:
         """Stop the simulator (threads, then bus), then destroy the node."""

@@ -302,15 +302,21 @@ def joint_trajectory_message(
 
 
 def joint_state_message(
-    names: Sequence[str], positions: ArrayLike, stamp: Time, velocities: ArrayLike | None = None
+    names: Sequence[str], positions: ArrayLike, stamp: Time, velocities: ArrayLike | None = None,
+    efforts: ArrayLike | None = None,
 ) -> JointState:
-    """A ``sensor_msgs/JointState`` (non-finite entries are published as NaN: unknown)."""
+    """A ``sensor_msgs/JointState`` (non-finite entries are published as NaN: unknown).
+
+    ``velocities`` and ``efforts`` are optional (empty fields when None).
+    """
     message = JointState()
     message.header.stamp = stamp
     message.name = list(names)
     message.position = [float(v) for v in np.asarray(positions, dtype=float).reshape(-1)]
     if velocities is not None:
         message.velocity = [float(v) for v in np.asarray(velocities, dtype=float).reshape(-1)]
+    if efforts is not None:
+        message.effort = [float(v) for v in np.asarray(efforts, dtype=float).reshape(-1)]
     return message
 
 

@@ -23,3 +23,13 @@ def test_diagnostic_values_read_back():
 def test_seconds_from_time():
     assert rc.seconds_from_time(Time(sec=3, nanosec=250_000_000)) == 3.25
     assert rc.seconds_from_time(rc.time_from_seconds(12.5)) == 12.5
+
+
+def test_joint_state_message_with_efforts():
+    stamp = rc.time_from_seconds(1.5)
+    message = rc.joint_state_message(['a', 'b'], np.array([1.0, 2.0]), stamp,
+                                     velocities=[0.5, np.nan], efforts=(np.float32(0.25), 3))
+    assert list(message.name) == ['a', 'b'] and list(message.position) == [1.0, 2.0]
+    assert message.velocity[0] == 0.5 and math.isnan(message.velocity[1])
+    assert list(message.effort) == [0.25, 3.0]
+    assert list(rc.joint_state_message(['a'], [1.0], stamp).effort) == []
