@@ -136,6 +136,7 @@ from canfield_ros.drive_description import (HomingSettings, ObjectAddress, PdoLa
 from canfield_ros.cdr import read_joint_state, read_joint_trajectory
 from canfield_ros.ros_conversions import received_time_ns, summarize_values
 from canfield_ros.setpoint_stream import JOINT_NAMES, MAX_TRAJECTORY_POINTS, MotionLimits
+from canfield_ros.validation import show
 
 __all__ = ['CanBridgeNode', 'main', 'DEFAULT_PARAMETERS', 'diagnostic_level_for_drive']
 
@@ -343,7 +344,7 @@ def pdo_layout_from_parameters(values: dict[str, Any]) -> PdoLayout:
     def split(name: str) -> list[list[str]]:
         value = values[name]
         if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
-            raise ValueError(f'parameter {name} = {value!r} must be a list of strings')
+            raise ValueError(f'parameter {name} = {show(value)} must be a list of strings')
         return [v.split() for v in value]
     try:
         return PdoLayout.from_strings(split('pdo.rpdo'), split('pdo.tpdo'))
@@ -366,7 +367,7 @@ def _extra_writes(values: dict[str, Any]) -> list[tuple[tuple[ObjectAddress, int
     texts = values['extra_sdo_writes']
     if not isinstance(texts, (list, tuple)) or len(texts) != 3 or \
             not all(isinstance(t, str) for t in texts):
-        raise ValueError(f'parameter extra_sdo_writes = {texts!r} must be 3 strings')
+        raise ValueError(f'parameter extra_sdo_writes = {show(texts)} must be 3 strings')
     return [tuple(parse_sdo_write(item) for item in text.split()) for text in texts]
 
 
@@ -374,7 +375,7 @@ def _vector(name: str, value: Any, *, integer: bool = False) -> list:
     """A 3-vector parameter value as a list, or ValueError naming it."""
     values = list(value) if isinstance(value, (list, tuple, np.ndarray, array.array)) else None
     if values is None or len(values) != 3:
-        raise ValueError(f'parameter {name} = {value!r} must have 3 values (one per motor)')
+        raise ValueError(f'parameter {name} = {show(value)} must have 3 values (one per motor)')
     if integer:
         if not all(isinstance(v, int) and not isinstance(v, bool) for v in values):
             raise ValueError(f'parameter {name} = {values} must be integers')
@@ -416,7 +417,7 @@ def drive_configs_from_parameters(values: dict[str, Any]) -> list[DriveConfig]:
     files = values['device_files']
     if not isinstance(files, (list, tuple)) or len(files) != 3 or \
             not all(isinstance(f, str) for f in files):
-        raise ValueError(f'parameter device_files = {files!r} must be 3 strings (a path or '
+        raise ValueError(f'parameter device_files = {show(files)} must be 3 strings (a path or '
                          'empty for the built-in simulated drive)')
     identities = _identity_overrides(values)
     extras = _extra_writes(values)
@@ -554,7 +555,7 @@ class CanBridgeNode(LifecycleNode):
         self._values = values
         interface = values['can_interface']
         if interface not in ('socketcan', 'virtual', 'udp_multicast'):
-            raise ValueError(f'parameter can_interface = {interface!r} is not one of '
+            raise ValueError(f'parameter can_interface = {show(interface)} is not one of '
                              'socketcan, virtual, udp_multicast')
         self._joint_names = list(values['joint_names'])
         self._units = [d.units for d in drive_configs_from_parameters(values)]

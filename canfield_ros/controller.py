@@ -329,10 +329,10 @@ def settings_from_parameters(values: dict[str, Any]) -> PlannerSettings:
     if home.shape != (3,) or not np.all(np.isfinite(home)):
         raise ValueError(f"home_pointing must be 3 finite numbers [tilt, azimuth, plunge], got {show(values['home_pointing'])}")
     if not 0.0 <= home[0] <= settings.max_tilt:
-        raise ValueError(f"home_pointing tilt {float(home[0])!r} rad must lie in [0, max_tilt={settings.max_tilt!r}]")
+        raise ValueError(f"home_pointing tilt {show(float(home[0]))} rad must lie in [0, max_tilt={show(settings.max_tilt)}]")
     ik = base_angles_from_pointing(settings.geometry, home, limits=settings.limits)
     if not bool(ik.reachable):
-        raise ValueError(f"home_pointing {home.tolist()!r} is unreachable: {ik.reason()}")
+        raise ValueError(f"home_pointing {show(home.tolist())} is unreachable: {ik.reason()}")
     if float(values["track_horizon"]) < 2.0 * float(values["track_update_period"]):
         raise ValueError(f"track_horizon {float(values['track_horizon']):g} s must be at least twice "
                          f"track_update_period {float(values['track_update_period']):g} s, or the bridge "
@@ -464,7 +464,7 @@ class ControllerNode(Node):
         if self._pending_settings is not None:
             self._planner.settings = self._pending_settings
         self.get_logger().info(
-            "parameters changed: " + ", ".join(f"{p.name}={p.value!r}" for p in parameters))
+            "parameters changed: " + ", ".join(f"{p.name}={show(p.value)}" for p in parameters))
 
     # ------------------------------------------------------------------ helpers
     def _now(self) -> float:
@@ -1059,15 +1059,15 @@ def _stuck_motors_from_fault(values: dict[str, str], level: int) -> dict[int, fl
         raise ValueError(f"a stall needs 'stuck_motors' and 'stuck_angles' (or 'motor' and "
                          f"'stuck_angle'), got keys {sorted(values)}")
     if len(motors) != len(angles):
-        raise ValueError(f"stuck_motors {motors!r} and stuck_angles {angles!r} differ in length")
+        raise ValueError(f"stuck_motors {show(motors)} and stuck_angles {show(angles)} differ in length")
     stuck: dict[int, float] = {}
     for motor_text, angle_text in zip(motors, angles):
         motor = int(motor_text)
         if not 1 <= motor <= 3:
-            raise ValueError(f"motor must be 1, 2 or 3, got {motor_text!r}")
+            raise ValueError(f"motor must be 1, 2 or 3, got {show(motor_text)}")
         angle = float(angle_text)
         if not math.isfinite(angle):
-            raise ValueError(f"stuck angle of motor {motor} must be finite, got {angle_text!r}")
+            raise ValueError(f"stuck angle of motor {motor} must be finite, got {show(angle_text)}")
         stuck[motor] = angle
     return stuck
 
@@ -1099,7 +1099,7 @@ def _drive_faults_from_fault(values: dict[str, str], level: int) -> dict[int, st
     for motor_text in text.split(","):
         motor = int(motor_text)
         if not 1 <= motor <= 3:
-            raise ValueError(f"faulted motor must be 1, 2 or 3, got {motor_text!r}")
+            raise ValueError(f"faulted motor must be 1, 2 or 3, got {show(motor_text)}")
         faults[motor] = descriptions.get(motor, "drive fault")
     return faults
 

@@ -31,6 +31,7 @@ from canopen import objectdictionary as cod
 from canopen.objectdictionary import datatypes as dt
 
 from canfield_ros import canopen_protocol as cp
+from canfield_ros.validation import show
 
 __all__ = [
     'BUILTIN_EDS', 'DeviceFileError', 'ObjectAddress', 'PdoEntry', 'PdoMapping',
@@ -79,9 +80,9 @@ class ObjectAddress:
 
     def __post_init__(self) -> None:
         if not (isinstance(self.index, int) and 0 <= self.index <= 0xFFFF):
-            raise ValueError(f'object index {self.index!r} must be 0..0xFFFF')
+            raise ValueError(f'object index {show(self.index)} must be 0..0xFFFF')
         if not (isinstance(self.subindex, int) and 0 <= self.subindex <= 0xFF):
-            raise ValueError(f'object sub-index {self.subindex!r} must be 0..0xFF')
+            raise ValueError(f'object sub-index {show(self.subindex)} must be 0..0xFF')
 
     def __str__(self) -> str:
         return format_address(self.index, self.subindex)
@@ -105,20 +106,20 @@ def parse_address(text: str) -> ObjectAddress:
     """
     match = _ADDRESS.match(text) if isinstance(text, str) else None
     if match is None:
-        raise ValueError(f'object {text!r} is not of the form 0xIIII or 0xIIII:SS')
+        raise ValueError(f'object {show(text)} is not of the form 0xIIII or 0xIIII:SS')
     return ObjectAddress(int(match.group(1), 0), int(match.group(2) or '0', 0))
 
 
 def parse_sdo_write(text: str) -> tuple[ObjectAddress, int]:
     """Parse one extra SDO write, ``'0x2000:0=1500'`` or ``'0x2001=0x10'`` (integers only)."""
     if not isinstance(text, str) or text.count('=') != 1:
-        raise ValueError(f'SDO write {text!r} is not of the form 0xIIII:SS=VALUE')
+        raise ValueError(f'SDO write {show(text)} is not of the form 0xIIII:SS=VALUE')
     address_text, value_text = text.split('=')
     address = parse_address(address_text)
     try:
         value = int(value_text.strip(), 0)
     except ValueError:
-        raise ValueError(f'SDO write {text!r}: value {value_text.strip()!r} is not an '
+        raise ValueError(f'SDO write {show(text)}: value {show(value_text.strip())} is not an '
                          'integer (decimal or 0x hex)') from None
     return address, value
 
@@ -186,17 +187,17 @@ def load_object_dictionary(path: str | Path, node_id: int) -> cod.ObjectDictiona
     cp.validate_node_id(node_id)
     source = BUILTIN_EDS if str(path) == '' else Path(path)
     if source.suffix.lower() not in ('.eds', '.dcf'):
-        raise DeviceFileError(f'device file {str(source)!r} is not an EDS or DCF '
+        raise DeviceFileError(f'device file {show(str(source))} is not an EDS or DCF '
                               '(expected the extension .eds or .dcf)')
     if not source.is_file():
-        raise DeviceFileError(f'device file {str(source)!r} does not exist')
+        raise DeviceFileError(f'device file {show(str(source))} does not exist')
     try:
         return canopen.import_od(str(source), node_id)
     except (cod.ObjectDictionaryError, ValueError, KeyError, OSError) as error:
-        raise DeviceFileError(f'device file {str(source)!r} cannot be read: '
+        raise DeviceFileError(f'device file {show(str(source))} cannot be read: '
                               f'{type(error).__name__}: {error}') from error
     except Exception as error:  # noqa: BLE001 - configparser & co. raise many kinds
-        raise DeviceFileError(f'device file {str(source)!r} cannot be read: '
+        raise DeviceFileError(f'device file {show(str(source))} cannot be read: '
                               f'{type(error).__name__}: {error}') from error
 
 
@@ -423,7 +424,7 @@ class Identity:
             override = {'vendor_id': vendor_id, 'product_code': product_code,
                         'revision': revision}[attr]
             if not (isinstance(override, int) and -1 <= override <= cp.UINT32_MAX):
-                raise ValueError(f'expected {label} {override!r} must be -1 (from the '
+                raise ValueError(f'expected {label} {show(override)} must be -1 (from the '
                                  'device file), 0 (not checked) or a u32')
             values[attr] = getattr(self, attr) if override < 0 else override
         return Identity(**values)
@@ -533,13 +534,13 @@ def interpolation_time_period(period: float) -> tuple[int, int]:
         ``period`` has no exact u8 · 10^k form with k in -6..0.
     """
     if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
-        raise ValueError(f'sync_period = {period!r} must be a finite number > 0')
+        raise ValueError(f'sync_period = {show(period)} must be a finite number > 0')
     for exponent in range(0, -7, -1):
         value = period / 10.0 ** exponent
         rounded = round(value)
         if 1 <= rounded <= 255 and math.isclose(value, rounded, rel_tol=1e-9):
             return rounded, exponent
-    raise ValueError(f'sync_period = {period!r} s has no interpolation time period '
+    raise ValueError(f'sync_period = {show(period)} s has no interpolation time period '
                      'form value·10^index with value 1..255')
 
 

@@ -31,6 +31,7 @@ from canfield_ros.qos import COMMAND_QOS, FEEDBACK_QOS, LATCHED_QOS
 from canfield_ros.ros_conversions import (duration_from_seconds, time_from_seconds,
                                           vector_from_diagnostic_value)
 from canfield_ros.drive_sim import DriveSimulator
+from canfield_ros.validation import show
 
 __all__ = [
     "FaultInjector",
@@ -558,7 +559,7 @@ class ParameterInjector:
     def __init__(self, node: Node, simulator: str = "/canfield/drive_sim",
                  timeout: float = 5.0) -> None:
         if not (math.isfinite(timeout) and timeout > 0):
-            raise ValueError(f"timeout = {timeout!r} must be > 0 s")
+            raise ValueError(f"timeout = {show(timeout)} must be > 0 s")
         self._node = node
         self._simulator = simulator.rstrip("/")
         self._timeout = timeout
@@ -605,11 +606,11 @@ class ParameterInjector:
         for parameter, result in zip(parameters, response.results):
             if not result.successful:
                 raise RuntimeError(f"{self._simulator} refused {parameter.name} = "
-                                   f"{parameter.value!r}: {result.reason}")
+                                   f"{show(parameter.value)}: {result.reason}")
 
     def _fault_state(self, motor: int) -> tuple[list[int], list[float]]:
         if isinstance(motor, bool) or not isinstance(motor, int) or motor < 1:
-            raise ValueError(f"motor {motor!r} must be 1, 2 or 3")
+            raise ValueError(f"motor {show(motor)} must be 1, 2 or 3")
         modes, angles, ground_truth = self._get(
             ["fault.blockage", "fault.blockage_angle", "publish_ground_truth"])
         if motor > len(modes):
@@ -628,7 +629,7 @@ class ParameterInjector:
         """
         angle = float(angle)
         if math.isinf(angle):
-            raise ValueError(f"blockage angle = {angle!r} must be finite or NaN")
+            raise ValueError(f"blockage angle = {show(angle)} must be finite or NaN")
         modes, angles = self._fault_state(motor)
         modes[motor - 1] = 1 if reported else 2
         angles[motor - 1] = angle
