@@ -52,8 +52,13 @@ def reexec_in_private_netns() -> None:
 
 def figures(run, settle: float) -> dict[str, float]:
     errors = run.after(settle)
+    # SYNC timing as the simulated drives saw it (their ground truth is taken at each SYNC).
+    steady = run.times[run.times >= run.start + settle]
+    gaps = np.diff(steady)
     return {'max': float(np.max(errors)), 'p95': float(np.percentile(errors, 95)),
-            'rms': float(np.sqrt(np.mean(errors ** 2))), 'samples': int(errors.size)}
+            'rms': float(np.sqrt(np.mean(errors ** 2))), 'samples': int(errors.size),
+            'gap_p99': float(np.percentile(np.abs(gaps - 0.01), 99)) if gaps.size else float('nan'),
+            'gaps_over': int(np.sum(gaps > 0.015))}
 
 
 def measure(feedforward: bool, args: argparse.Namespace) -> dict:
@@ -65,7 +70,8 @@ def measure(feedforward: bool, args: argparse.Namespace) -> dict:
                                                 track_with_one_trajectory, track_with_stream)
 
     rclpy.init()
-    system = CanfieldSystem(parameters={'can_bridge': {'feedforward': feedforward}})
+    system = CanfieldSystem(parameters={'can_bridge': {'feedforward': feedforward,
+                                                       'sync_thread_priority': args.sync_priority}})
     client = ScenarioClient()
     system.add_node(client)
     system.start()
@@ -91,7 +97,7 @@ def measure(feedforward: bool, args: argparse.Namespace) -> dict:
         circle = GreatCircle.through(0.35, 0.3, 0.8, math.radians(3.0))
         start_pose = circle.poses([0.0], 0.09)[0]
         point_at(client, [start_pose[0] + 0.05, start_pose[1], 0.09])
-        run = track_with_one_trajectory(client, recorder, settings, circle, 4.0)
+        run = track_with_one_trajectory(client, recorder, settings, circle, 4.0, lead=0.0)
         results['acquisition_offset'] = run.acquisition_time(1e-3)
         # One long trajectory against a 10 Hz stream of short ones, same target.
         point_at(client, start_pose)
@@ -114,6 +120,8 @@ def main() -> int:
     parser.add_argument('--settle', type=float, default=2.0, help='seconds left out at the start (default 2)')
     parser.add_argument('--rates', type=float, nargs='+', default=[0.5, 1.0, 3.0], help='deg/s')
     parser.add_argument('--quick', action='store_true', help='4 s runs, 3 deg/s only')
+    parser.add_argument('--sync-priority', type=int, default=0,
+                        help="the bridge's sync_thread_priority (SCHED_FIFO 1..99, as root; default 0)")
     args = parser.parse_args()
     if args.quick:
         args.duration, args.rates = 4.0, [3.0]
@@ -123,16 +131,20 @@ def main() -> int:
     off = measure(False, args)
     print(f'tracking benchmark: 100 Hz SYNC, virtual bus, one process, {os.cpu_count()} cores; '
           f'{args.duration:g} s runs, error after {args.settle:g} s (mrad)')
-    print(f'{"target":>16} {"feed-forward":>12} {"max":>8} {"p95":>8} {"RMS":>8} {"missed SYNC":>12}')
+    print(f'sync_thread_priority {args.sync_priority}; SYNC columns: cycles the bridge skipped, and the p99 of '
+          'the SYNC period\'s deviation from 10 ms as the drives saw it')
+    print(f'{"target":>16} {"feed-forward":>14} {"max":>8} {"p95":>8} {"RMS":>8} {"missed SYNC":>12} '
+          f'{"SYNC p99 ms":>12}')
     for rate in args.rates:
         for label, result in (('on', on), ('off (baseline)', off)):
             r = result['rates'][rate]
             print(f'{rate:>10.1f} deg/s {label:>14} {1e3 * r["max"]:8.3f} {1e3 * r["p95"]:8.3f} '
-                  f'{1e3 * r["rms"]:8.4f} {r["missed"]:>12d}')
+                  f'{1e3 * r["rms"]:8.4f} {r["missed"]:>12d} {1e3 * r["gap_p99"]:12.2f}')
         ratio = off['rates'][rate]['rms'] / on['rates'][rate]['rms']
         print(f'{"":>16} RMS baseline / feed-forward = {ratio:.1f}')
-    print(f'acquisition from rest, 0.05 rad off, onto 3 deg/s: within 1 mrad after '
-          f'{on["acquisition_offset"]:.2f} s (feed-forward), {off["acquisition_offset"]:.2f} s (baseline)')
+    print(f'acquisition from rest, 0.05 rad off the target, onto 3 deg/s (the target moves from the start): '
+          f'within 1 mrad after {on["acquisition_offset"]:.2f} s (feed-forward), {off["acquisition_offset"]:.2f} s '
+          '(baseline; inf: its lag stays above 1 mrad)')
     for label, result in (('on', on), ('off', off)):
         long_, stream = result['long'], result['stream']
         print(f'10 Hz stream of 0.3 s trajectories vs one long, feed-forward {label}: RMS '
