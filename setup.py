@@ -16,12 +16,12 @@ package_name = 'canfield_ros'
 # `ros2 run canfield_ros <name>` uses. Add new nodes and tools here; tests
 # (test/test_colcon_build.py) read this list.
 CONSOLE_SCRIPTS = [
-    'canfield-kin = canfield_ros.cli:main',
-    'canfield-demo = canfield_ros.demo:main',
-    'can_bridge = canfield_ros.can_bridge:main',
-    'controller = canfield_ros.controller:main',
-    'drive_sim = canfield_ros.drive_sim:main',
-    'fault_monitor = canfield_ros.fault_monitor:main',
+    'canfield-kin = canfield_ros.apps.cli:main',
+    'canfield-demo = canfield_ros.apps.demo:main',
+    'can_bridge = canfield_ros.nodes.can_bridge:main',
+    'controller = canfield_ros.nodes.controller:main',
+    'drive_sim = canfield_ros.nodes.drive_sim:main',
+    'fault_monitor = canfield_ros.nodes.fault_monitor:main',
 ]
 
 
@@ -47,9 +47,11 @@ ENTRY_POINTS = [
 setup(
     name=package_name,
     version='0.1.0',
-    packages=[package_name],
+    # One package per layer (see docs/architecture.md).
+    packages=[package_name] + [f'{package_name}.{layer}'
+                               for layer in ('core', 'fieldbus', 'ros', 'nodes', 'apps')],
     # The built-in description of the simulated drive (drive_sim --write-eds writes it).
-    package_data={package_name: ['data/*.eds']},
+    package_data={package_name + '.fieldbus': ['data/*.eds']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),

@@ -2,8 +2,8 @@
 """Benchmark of the CAN bridge's bus master: SYNC jitter, command latency, bus load.
 
 Not a test: it prints figures. Every run streams a trajectory to three simulated drives
-(:class:`~canfield_ros.drive_sim.DriveSimulator`) through
-:class:`~canfield_ros.bridge_master.BridgeMaster`, the CAN core of the ``can_bridge``
+(:class:`~canfield_ros.fieldbus.drive_simulator.DriveSimulator`) through
+:class:`~canfield_ros.fieldbus.bridge_master.BridgeMaster`, the CAN core of the ``can_bridge``
 node, and measures
 
 - **SYNC period jitter**: |interval between consecutive SYNC sends − period|, p50, p99
@@ -30,7 +30,7 @@ node, and measures
   RPDO2 velocity offset 4 bytes, TPDO1 8 bytes: 10 frames per SYNC), the same without
   the velocity offset (7 frames) and the old one (RPDO1 + TPDO1 + TPDO2, 6 bytes each:
   10 frames) in the same run, and the worst-case load in % of 1 Mbit/s with bit stuffing
-  (:func:`~canfield_ros.bridge_master.frame_bits`), heartbeats included.
+  (:func:`~canfield_ros.fieldbus.bridge_master.frame_bits`), heartbeats included.
 
 Usage (udp_multicast and ``--ros`` only inside a private network namespace)::
 
@@ -61,12 +61,12 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from canfield_ros.bridge_master import BridgeMaster, DriveConfig, frame_bits  # noqa: E402
-from canfield_ros.canopen_protocol import MotorUnits  # noqa: E402
-from canfield_ros.drive_description import (DEFAULT_PDO_LAYOUT, PdoLayout,  # noqa: E402
+from canfield_ros.fieldbus.bridge_master import BridgeMaster, DriveConfig, frame_bits  # noqa: E402
+from canfield_ros.fieldbus.canopen_protocol import MotorUnits  # noqa: E402
+from canfield_ros.fieldbus.drive_description import (DEFAULT_PDO_LAYOUT, PdoLayout,  # noqa: E402
                                             simulated_drive_object_dictionary)
-from canfield_ros.drive_sim import DriveSimulator  # noqa: E402
-from canfield_ros.setpoint_stream import MotionLimits  # noqa: E402
+from canfield_ros.nodes.drive_sim import DriveSimulator  # noqa: E402
+from canfield_ros.core.setpoint_stream import MotionLimits  # noqa: E402
 
 UNITS = MotorUnits(1048576, 100.0, 1, 0.0)  # config/drives.yaml
 DRIVES = [DriveConfig(node, UNITS) for node in (1, 2, 3)]
@@ -85,7 +85,7 @@ HEARTBEAT_PERIOD = 0.1    # config/drives.yaml: drives' and master's heartbeat p
 # A SYNC listener for another process: records SYNC arrival times on udp_multicast.
 LISTENER = textwrap.dedent('''
     import json, os, sys, time
-    from canfield_ros.can_bus import open_bus
+    from canfield_ros.fieldbus.can_bus import open_bus
     if int(sys.argv[4]) > 0:
         # Like the master's SYNC thread (sync_thread_priority); refused: normal scheduling.
         try:
@@ -107,7 +107,7 @@ LISTENER = textwrap.dedent('''
 ''')
 SIMULATOR = textwrap.dedent('''
     import sys, time
-    from canfield_ros.drive_sim import DriveSimulator
+    from canfield_ros.fieldbus.drive_simulator import DriveSimulator
     sim = DriveSimulator(interface='udp_multicast', channel=sys.argv[1]).start()
     print('ready', flush=True)
     time.sleep(float(sys.argv[2]))
@@ -119,7 +119,7 @@ SIMULATOR = textwrap.dedent('''
 #: stopped when its stdin closes.
 BOOT_SIMULATOR = textwrap.dedent('''
     import sys
-    from canfield_ros.drive_sim import DriveSimulator
+    from canfield_ros.fieldbus.drive_simulator import DriveSimulator
     sim = DriveSimulator(interface='udp_multicast', channel=sys.argv[1]).start()
     print('ready', flush=True)
     sys.stdin.read()
@@ -456,14 +456,14 @@ def run_ros_latency(rate: float, commands: int, rng: np.random.Generator) -> dic
     """joint_command published by another node → first RPDO carrying it, on the bus."""
     import rclpy
     from rclpy.context import Context
-    from canfield_ros.runner import ServiceWorkerExecutor
+    from canfield_ros.ros.runner import ServiceWorkerExecutor
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import JointState
 
-    from canfield_ros.can_bridge import CanBridgeNode
+    from canfield_ros.nodes.can_bridge import CanBridgeNode
 
     period = 1.0 / rate
-    from canfield_ros.can_bus import open_bus
+    from canfield_ros.fieldbus.can_bus import open_bus
 
     channel = f'bench-{uuid.uuid4().hex[:8]}'
     # The drives in their own process, as hardware would be: on udp_multicast the bridge's

@@ -8,7 +8,7 @@ ratio controller / echo is meaningful on any machine.
 Layout (three processes, DDS over loopback inside a private network namespace; the script
 enters one itself with ``unshare -rn`` unless ``CANFIELD_NETNS=1``):
 
-* the controller, ``python -m canfield_ros.controller`` (namespace /canfield);
+* the controller, ``python -m canfield_ros.nodes.controller`` (namespace /canfield);
 * the echo node, for the baseline;
 * this probe: a fake CAN bridge (executes each joint_trajectory perfectly and publishes
   joint_states every 10 ms) and the user, who publishes one command at a time and
@@ -123,17 +123,17 @@ def main() -> int:
     from std_srvs.srv import Trigger
     from trajectory_msgs.msg import JointTrajectory
 
-    from canfield_ros.qos import COMMAND_QOS, FEEDBACK_QOS, LATCHED_QOS, TRAJECTORY_QOS
-    from canfield_ros.kinematics import Geometry, Limits, base_angles_from_pointing
-    from canfield_ros.ros_conversions import seconds_from_time
-    from canfield_ros.setpoint_stream import Trajectory as BridgeTrajectory
+    from canfield_ros.ros.qos import COMMAND_QOS, FEEDBACK_QOS, LATCHED_QOS, TRAJECTORY_QOS
+    from canfield_ros.core.kinematics import Geometry, Limits, base_angles_from_pointing
+    from canfield_ros.ros.ros_conversions import seconds_from_time
+    from canfield_ros.core.setpoint_stream import Trajectory as BridgeTrajectory
 
     geometry = Geometry(0.08, 0.12)
     limits = Limits((0.35,) * 3, (3.05,) * 3, 0.036, 0.12)
     home = base_angles_from_pointing(geometry, [0.0, 0.0, 0.09], limits=limits).base_angles
 
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    controller = subprocess.Popen([sys.executable, "-m", "canfield_ros.controller"], env=env, cwd=REPO,
+    controller = subprocess.Popen([sys.executable, "-m", "canfield_ros.nodes.controller"], env=env, cwd=REPO,
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     echo = subprocess.Popen([sys.executable, "-c", ECHO_CODE], env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)

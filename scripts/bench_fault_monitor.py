@@ -67,10 +67,10 @@ class Chain:
         from sensor_msgs.msg import JointState, PointCloud2
         from std_srvs.srv import Trigger
 
-        from canfield_ros.can_bridge import CanBridgeNode
-        from canfield_ros.drive_sim import DriveSimulator
-        from canfield_ros.fault_monitor import FaultMonitorNode
-        from canfield_ros.qos import LATCHED_QOS
+        from canfield_ros.nodes.can_bridge import CanBridgeNode
+        from canfield_ros.fieldbus.drive_simulator import DriveSimulator
+        from canfield_ros.nodes.fault_monitor import FaultMonitorNode
+        from canfield_ros.ros.qos import LATCHED_QOS
 
         self.context = Context()
         rclpy.init(context=self.context)
@@ -263,8 +263,8 @@ def run_slews(chain: Chain, count: int, rng: np.random.Generator) -> dict[str, f
 
 def core_baseline(repeat: int = 50) -> float:
     """Median time of the bare reduced_workspace call on the monitor's default grid."""
-    from canfield_ros.config import load_geometry_and_limits
-    from canfield_ros.workspace import direction_grid, reduced_workspace
+    from canfield_ros.ros.config import load_geometry_and_limits
+    from canfield_ros.core.workspace import direction_grid, reduced_workspace
 
     geometry, limits = load_geometry_and_limits()
     grid = direction_grid(45, 180)

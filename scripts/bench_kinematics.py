@@ -20,9 +20,9 @@ import time
 import numpy as np
 from scipy import optimize
 
-from canfield_ros import kinematics as kin
-from canfield_ros import workspace as ws
-from canfield_ros.config import load_geometry_and_limits
+from canfield_ros.core import kinematics as kin
+from canfield_ros.core import workspace as ws
+from canfield_ros.ros.config import load_geometry_and_limits
 
 
 def median_call_seconds(function, arguments, repeat: int) -> float:

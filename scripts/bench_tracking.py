@@ -1,11 +1,11 @@
 #!/usr/bin/env python3
 """Benchmark of tracking a moving target (not a test: it prints figures).
 
-The whole system runs in one process (canfield_ros.bringup.CanfieldSystem: drive
+The whole system runs in one process (canfield_ros.apps.bringup.CanfieldSystem: drive
 simulator on python-can's ``virtual`` bus, CAN bridge at 100 Hz SYNC, controller, fault
 monitor). The target is an analytic great circle; the error is the angle between it and
 the pointing of the simulator's *true* motor angles, sampled at every SYNC
-(canfield_ros.tracking_scenario). Measured, each with the bridge's ``feedforward`` on
+(canfield_ros.apps.tracking_scenario). Measured, each with the bridge's ``feedforward`` on
 and, as the baseline in the same run, off:
 
 * steady-state error tracking a great circle at 0.5, 1 and 3 deg/s (max, p95, RMS after
@@ -64,9 +64,9 @@ def figures(run, settle: float) -> dict[str, float]:
 def measure(feedforward: bool, args: argparse.Namespace) -> dict:
     import rclpy
 
-    from canfield_ros.bringup import CanfieldSystem
-    from canfield_ros.scenario import ScenarioClient
-    from canfield_ros.tracking_scenario import (GreatCircle, GroundTruthRecorder, point_at,
+    from canfield_ros.apps.bringup import CanfieldSystem
+    from canfield_ros.apps.scenario import ScenarioClient
+    from canfield_ros.apps.tracking_scenario import (GreatCircle, GroundTruthRecorder, point_at,
                                                 track_with_one_trajectory, track_with_stream)
 
     rclpy.init()

@@ -5,14 +5,14 @@ Not a test: it prints figures. Two measurements of motor 1 following a ramp of
 ``--velocity`` rad/s (default 0.05):
 
 - **simulated time** (exact, no bus, no threads): one
-  :class:`~canfield_ros.drive_model.SimulatedDrive`, booted with the bridge's boot plan,
+  :class:`~canfield_ros.fieldbus.drive_model.SimulatedDrive`, booted with the bridge's boot plan,
   fed SYNC and the RPDOs the bridge would send: the ramp sampled at D + lead after the
   SYNC at D, and with feed-forward its velocity as velocity offset 0x60B1. The lag is
   θ_true − ramp at each SYNC over the last second of a 3 s ramp; it is compared with the
   analytic lag of the first-order position loop (τ = ``lag_time_constant``);
 - **real time** on python-can's ``virtual`` bus (in-process): a
-  :class:`~canfield_ros.bridge_master.BridgeMaster` streams a linear
-  ``submit_trajectory`` ramp to a :class:`~canfield_ros.drive_sim.DriveSimulator`; the
+  :class:`~canfield_ros.fieldbus.bridge_master.BridgeMaster` streams a linear
+  ``submit_trajectory`` ramp to a :class:`~canfield_ros.fieldbus.drive_simulator.DriveSimulator`; the
   drive's true angle, brought up to the simulator's clock under its lock
   (``DriveSimulator.with_drive``), is compared with the trajectory at that time, every few
   ms over the steady part of the ramp. It also prints the bridge's own following error
@@ -38,10 +38,10 @@ sys.path.insert(0, str(REPO))
 
 from canfield_ros import canopen_protocol as cp  # noqa: E402
 from canfield_ros import drive_description as dd  # noqa: E402
-from canfield_ros.bridge_master import BridgeMaster, DriveConfig  # noqa: E402
-from canfield_ros.drive_model import MotorModelParameters, SimulatedDrive  # noqa: E402
-from canfield_ros.drive_sim import DriveSimulator  # noqa: E402
-from canfield_ros.setpoint_stream import MotionLimits  # noqa: E402
+from canfield_ros.fieldbus.bridge_master import BridgeMaster, DriveConfig  # noqa: E402
+from canfield_ros.fieldbus.drive_model import MotorModelParameters, SimulatedDrive  # noqa: E402
+from canfield_ros.nodes.drive_sim import DriveSimulator  # noqa: E402
+from canfield_ros.core.setpoint_stream import MotionLimits  # noqa: E402
 
 UNITS = cp.MotorUnits(1048576, 100.0, 1, 0.0)      # config/drives.yaml
 PERIOD = 0.01                                       # config/can_bridge.yaml sync_period

@@ -6,7 +6,7 @@ Every node runs as its own process, as test/test_system_multiprocess.py starts t
 can_bus.yaml and the node's own file, ``publish_ground_truth`` on for drive_sim, then
 ``can_interface:=udp_multicast``, a channel unique to the run and
 ``master_heartbeat_timeout_ms:=1000``; the bridge is started last. This process is the
-user: a :class:`~canfield_ros.scenario.ScenarioClient` (commands, services, controller
+user: a :class:`~canfield_ros.apps.scenario.ScenarioClient` (commands, services, controller
 status) and a probe node (``fault``, ``workspace``, ``/diagnostics``,
 ``drive_sim/ground_truth``), spun in a background thread, plus a recorder bus on the
 udp_multicast group that timestamps every SYNC in the kernel (SO_TIMESTAMPNS).
@@ -226,7 +226,7 @@ class Probe:
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
         from sensor_msgs.msg import JointState, PointCloud2
 
-        from canfield_ros.qos import DIAGNOSTICS_QOS, FEEDBACK_QOS, LATCHED_QOS
+        from canfield_ros.ros.qos import DIAGNOSTICS_QOS, FEEDBACK_QOS, LATCHED_QOS
 
         self.node = rclpy.create_node('soak_probe', namespace=NAMESPACE, context=context)
         self.lock = threading.Lock()
@@ -351,7 +351,7 @@ class SyncRecorder:
     """A bus on the udp_multicast group of the run: kernel receive time of every SYNC."""
 
     def __init__(self, channel: str) -> None:
-        from canfield_ros.can_bus import open_bus
+        from canfield_ros.fieldbus.can_bus import open_bus
         self.bus = open_bus('udp_multicast', channel)
         sock = getattr(getattr(self.bus, '_multicast', None), '_socket', None)
         self.receive_buffer = None
@@ -414,8 +414,8 @@ class Soak:
         from rclpy.context import Context
         from rclpy.signals import SignalHandlerOptions
 
-        from canfield_ros.controller import DEFAULT_PARAMETERS, settings_from_parameters
-        from canfield_ros.motion_planner import MotionPlanner
+        from canfield_ros.nodes.controller import DEFAULT_PARAMETERS, settings_from_parameters
+        from canfield_ros.core.motion_planner import MotionPlanner
 
         self.args = args
         self.out = out
@@ -493,7 +493,7 @@ class Soak:
     def draw_target(self, start: np.ndarray, min_step: float = 0.0) -> np.ndarray | None:
         """A random target over the whole motor range that the planner accepts from
         ``start`` (and that moves some motor by ``min_step`` rad at least)."""
-        from canfield_ros.motion_planner import CommandRejected, MotionState
+        from canfield_ros.core.motion_planner import CommandRejected, MotionState
         for _ in range(400):
             target = self.rng.uniform(MOTOR_LOWER, MOTOR_UPPER, 3)
             if np.max(np.abs(target - start)) < min_step:
@@ -507,7 +507,7 @@ class Soak:
 
     # ------------------------------------------------------------------ bring-up
     def start(self) -> None:
-        from canfield_ros.scenario import ScenarioClient
+        from canfield_ros.apps.scenario import ScenarioClient
         from std_srvs.srv import Trigger
 
         log(f'starting drive_sim, controller, fault_monitor on udp_multicast {self.channel}')
@@ -970,7 +970,7 @@ class Soak:
     def _phase_sync(self) -> dict[str, Any]:
         from trajectory_msgs.msg import JointTrajectory
         from sensor_msgs.msg import JointState
-        from canfield_ros.qos import COMMAND_QOS, TRAJECTORY_QOS
+        from canfield_ros.ros.qos import COMMAND_QOS, TRAJECTORY_QOS
 
         args = self.args
         results: dict[str, Any] = {}
@@ -1035,7 +1035,7 @@ class Soak:
         # The garbage flood while the joint slews (through the controller).
         if not self.probe.fault_ok():
             self.recover('before the flood')
-        from canfield_ros.can_bus import UDP_MULTICAST_PORT, multicast_group_for
+        from canfield_ros.fieldbus.can_bus import UDP_MULTICAST_PORT, multicast_group_for
         group = multicast_group_for(self.channel)
         flood_code = (
             'import socket, sys, time\n'

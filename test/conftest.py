@@ -156,10 +156,10 @@ def spinner(ros_context) -> Iterator[harness.Spinner]:
 @pytest.fixture
 def drive_simulator() -> Iterator[Callable[..., Any]]:
     """Factory fixture: ``drive_simulator(config=None, start=True) -> (simulator, channel)``
-    makes a :class:`canfield_ros.drive_sim.DriveSimulator` on a python-can virtual bus of
+    makes a :class:`canfield_ros.fieldbus.drive_simulator.DriveSimulator` on a python-can virtual bus of
     its own channel and starts it (``start=False``: the caller starts it, e.g. once its
     own bus listens for the boot-up frames); every one is stopped after the test."""
-    from canfield_ros.drive_sim import DriveSimulator
+    from canfield_ros.fieldbus.drive_simulator import DriveSimulator
 
     started = []
 

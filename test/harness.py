@@ -10,7 +10,7 @@ so a fix to how a process is stopped or a wait fails reaches every one of them:
 * :func:`start_logged_process`, :func:`stop_process`: a process whose output goes to a
   file, stopped with SIGINT and killed after a grace time -- its whole process group when
   it leads one (``own_group=True``);
-* :class:`NodeProcesses`: the package's nodes, each ``python -m canfield_ros.<node>``
+* :class:`NodeProcesses`: the package's nodes, each ``python -m canfield_ros.nodes.<node>``
   with the config/*.yaml files, on one CAN channel (udp_multicast);
 * :class:`Spinner`: a multi-threaded executor spun in a background thread.
 
@@ -231,9 +231,9 @@ def process_output(process: subprocess.Popen) -> str:
 
 
 def node_command(name: str, *params_files: Path, overrides: Sequence[str] = ()) -> list[str]:
-    """``python -m canfield_ros.<name> --ros-args`` with geometry, drives, can_bus and the
+    """``python -m canfield_ros.nodes.<name> --ros-args`` with geometry, drives, can_bus and the
     node's own config file, then ``params_files``, then ``-p`` ``overrides``."""
-    command = [sys.executable, '-m', f'canfield_ros.{name}', '--ros-args']
+    command = [sys.executable, '-m', f'canfield_ros.nodes.{name}', '--ros-args']
     for config in ('geometry.yaml', 'drives.yaml', 'can_bus.yaml', f'{name}.yaml'):
         command += ['--params-file', str(CONFIG / config)]
     for path in params_files:
@@ -259,7 +259,7 @@ def drive_sim_overrides(folder: Path) -> Path:
 class NodeProcesses:
     """Starts node processes on one CAN channel; stops every one of them at the end.
 
-    Each node is ``python -m canfield_ros.<name>`` with the config files, on
+    Each node is ``python -m canfield_ros.nodes.<name>`` with the config files, on
     ``udp_multicast`` channel ``channel``, the master heartbeat time
     :data:`MASTER_HEARTBEAT_TIMEOUT_MS`, its output in ``folder``. ``own_group`` starts
     each in its own process group (signalled as a whole).

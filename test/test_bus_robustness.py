@@ -13,12 +13,12 @@ import can
 import pytest
 
 import harness
-from canfield_ros import canopen_protocol as cp
-from canfield_ros.bridge_master import BridgeMaster, DriveConfig
-from canfield_ros.can_bus import (UDP_MULTICAST_PORT, FrameDispatcher, multicast_group_for,
+from canfield_ros.fieldbus import canopen_protocol as cp
+from canfield_ros.fieldbus.bridge_master import BridgeMaster, DriveConfig
+from canfield_ros.fieldbus.can_bus import (UDP_MULTICAST_PORT, FrameDispatcher, multicast_group_for,
                                   open_bus)
-from canfield_ros.drive_sim import DriveSimulator, DriveSimulatorConfig
-from canfield_ros.setpoint_stream import MotionLimits
+from canfield_ros.fieldbus.drive_simulator import DriveSimulator, DriveSimulatorConfig
+from canfield_ros.core.setpoint_stream import MotionLimits
 
 pytestmark = pytest.mark.netns
 

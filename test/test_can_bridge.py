@@ -28,8 +28,8 @@ import numpy as np
 import pytest
 
 import harness as shared  # the module; 'harness' is this file's fixture
-from canfield_ros import canopen_protocol as cp
-from canfield_ros.config import load_parameters
+from canfield_ros.fieldbus import canopen_protocol as cp
+from canfield_ros.ros.config import load_parameters
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config'
 JOINTS = ['theta1', 'theta2', 'theta3']
@@ -38,7 +38,7 @@ COUNT = UNITS.radians_per_count
 
 
 def test_parameter_defaults_equal_the_config_files():
-    from canfield_ros.can_bridge import DEFAULT_PARAMETERS
+    from canfield_ros.nodes.can_bridge import DEFAULT_PARAMETERS
 
     bridge = load_parameters(CONFIG / 'can_bridge.yaml', '/canfield/can_bridge')
     drives = load_parameters(CONFIG / 'drives.yaml', '/canfield/can_bridge')
@@ -59,8 +59,8 @@ def test_parameter_defaults_equal_the_config_files():
 
 # ====================================================================== master, no ROS
 def make_master(channel: str, period: float = 0.01):
-    from canfield_ros.bridge_master import BridgeMaster, DriveConfig
-    from canfield_ros.setpoint_stream import MotionLimits
+    from canfield_ros.fieldbus.bridge_master import BridgeMaster, DriveConfig
+    from canfield_ros.core.setpoint_stream import MotionLimits
 
     return BridgeMaster(interface='virtual', channel=channel, bitrate=1_000_000,
                         drives=[DriveConfig(n, UNITS) for n in (1, 2, 3)],
@@ -69,7 +69,7 @@ def make_master(channel: str, period: float = 0.01):
 
 
 def test_drive_controlword_walks_one_step_per_cycle_and_halts():
-    from canfield_ros.bridge_master import drive_controlword
+    from canfield_ros.fieldbus.bridge_master import drive_controlword
 
     S = cp.Cia402State
     walk = {S.SWITCH_ON_DISABLED: 0x06, S.READY_TO_SWITCH_ON: 0x07, S.SWITCHED_ON: 0x0F,
@@ -93,7 +93,7 @@ def test_drive_controlword_walks_one_step_per_cycle_and_halts():
 
 
 def test_frame_bits():
-    from canfield_ros.bridge_master import frame_bits
+    from canfield_ros.fieldbus.bridge_master import frame_bits
 
     assert frame_bits(8) == 44 + 64 + (34 + 64 - 1) // 4 + 3
     assert frame_bits(0) < frame_bits(6) < frame_bits(8)
@@ -102,7 +102,7 @@ def test_frame_bits():
 
 
 def test_missed_sync_messages_never_contradict_themselves():
-    from canfield_ros.bridge_master import describe_missed_syncs
+    from canfield_ros.fieldbus.bridge_master import describe_missed_syncs
 
     late = describe_missed_syncs(0.0123, 0.01, 2, 7)
     assert late == 'SYNC thread woke 12.3 ms late: 2 SYNC cycle(s) skipped (7 in total)'
@@ -145,8 +145,8 @@ def test_sync_schedule_keeps_its_rate_and_counts_missed_cycles():
 
 
 def test_refused_realtime_priority_falls_back_to_normal_scheduling(monkeypatch):
-    from canfield_ros.bridge_master import BridgeMaster, DriveConfig
-    from canfield_ros.setpoint_stream import MotionLimits
+    from canfield_ros.fieldbus.bridge_master import BridgeMaster, DriveConfig
+    from canfield_ros.core.setpoint_stream import MotionLimits
 
     asked = []
 
@@ -183,8 +183,8 @@ def test_refused_realtime_priority_falls_back_to_normal_scheduling(monkeypatch):
 
 
 def test_master_refuses_commands_until_enabled_and_bad_configuration():
-    from canfield_ros.bridge_master import BridgeMaster, DriveConfig
-    from canfield_ros.setpoint_stream import MotionLimits
+    from canfield_ros.fieldbus.bridge_master import BridgeMaster, DriveConfig
+    from canfield_ros.core.setpoint_stream import MotionLimits
 
     master = make_master(f'cfg-{uuid.uuid4().hex[:8]}')
     with pytest.raises(ValueError, match='not enabled'):
@@ -210,9 +210,9 @@ class MasterAndDrives:
     """A BridgeMaster and a DriveSimulator on one virtual channel, no ROS."""
 
     def __init__(self, **master_kwargs: Any) -> None:
-        from canfield_ros.bridge_master import BridgeMaster, DriveConfig
-        from canfield_ros.drive_sim import DriveSimulator
-        from canfield_ros.setpoint_stream import MotionLimits
+        from canfield_ros.fieldbus.bridge_master import BridgeMaster, DriveConfig
+        from canfield_ros.fieldbus.drive_simulator import DriveSimulator
+        from canfield_ros.core.setpoint_stream import MotionLimits
 
         channel = f'md-{uuid.uuid4().hex[:8]}'
         self.sim = DriveSimulator(interface='virtual', channel=channel).start()
@@ -329,13 +329,13 @@ class Harness:
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import MultiThreadedExecutor
 
-        from canfield_ros.runner import ServiceWorkerExecutor
+        from canfield_ros.ros.runner import ServiceWorkerExecutor
         from rclpy.qos import qos_profile_sensor_data
         from sensor_msgs.msg import JointState
         from std_srvs.srv import Trigger
         from trajectory_msgs.msg import JointTrajectory
 
-        from canfield_ros.drive_sim import DriveSimulator
+        from canfield_ros.fieldbus.drive_simulator import DriveSimulator
 
         self.context = context
         self.channel = f'test-{uuid.uuid4().hex[:10]}'
@@ -374,7 +374,7 @@ class Harness:
     def start_bridge(self) -> None:
         from rclpy.parameter import Parameter
 
-        from canfield_ros.can_bridge import CanBridgeNode
+        from canfield_ros.nodes.can_bridge import CanBridgeNode
 
         kwargs = {}
         if self.bus_factory is not None:
@@ -986,7 +986,7 @@ def test_runtime_parameter_changes_are_validated(harness):
 def test_bad_startup_parameters_raise_value_errors(ros_context):
     from rclpy.parameter import Parameter
 
-    from canfield_ros.can_bridge import CanBridgeNode
+    from canfield_ros.nodes.can_bridge import CanBridgeNode
 
     for name, value, match in (('can_interface', 'pcan', 'can_interface'),
                                ('node_ids', [1, 2, 2], 'distinct'),

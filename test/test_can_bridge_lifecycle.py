@@ -4,7 +4,7 @@ Every transition goes through ``lifecycle_msgs/srv/ChangeState`` (``~/change_sta
 a probe node's rclpy client, and every state is read back with ``GetState`` and
 ``GetAvailableTransitions``, as ``ros2 lifecycle set`` and a lifecycle manager do. The
 bridge runs on a python-can ``virtual`` channel with the simulated drives
-(:class:`~canfield_ros.drive_sim.DriveSimulator`) and a recorder bus that sees every frame.
+(:class:`~canfield_ros.fieldbus.drive_simulator.DriveSimulator`) and a recorder bus that sees every frame.
 Nothing is asserted after a sleep: each check waits for its condition with a time-out,
 and an absence (no setpoints while inactive, no frame of the bridge after cleanup) is
 checked over a counted number of events of something that does arrive.
@@ -23,7 +23,7 @@ import can
 import numpy as np
 import pytest
 
-from canfield_ros import canopen_protocol as cp
+from canfield_ros.fieldbus import canopen_protocol as cp
 
 ROOT = Path(__file__).resolve().parent.parent
 JOINTS = ['theta1', 'theta2', 'theta3']
@@ -47,9 +47,9 @@ class Rig:
         from sensor_msgs.msg import JointState
         from std_srvs.srv import Trigger
 
-        from canfield_ros.can_bridge import CanBridgeNode
-        from canfield_ros.drive_sim import DriveSimulator
-        from canfield_ros.runner import ServiceWorkerExecutor
+        from canfield_ros.nodes.can_bridge import CanBridgeNode
+        from canfield_ros.fieldbus.drive_simulator import DriveSimulator
+        from canfield_ros.ros.runner import ServiceWorkerExecutor
 
         self.channel = f'lifecycle-{uuid.uuid4().hex[:10]}'
         self.recorder = can.Bus(interface='virtual', channel=self.channel)
@@ -456,7 +456,7 @@ def test_autostart_brings_the_bridge_to_active_with_the_drives_disabled(make_rig
 
 
 def test_the_composed_system_is_active(ros_context):
-    from canfield_ros.bringup import CanfieldSystem
+    from canfield_ros.apps.bringup import CanfieldSystem
 
     with CanfieldSystem(context=ros_context) as system:
         assert system.bridge.lifecycle_state == 'active'

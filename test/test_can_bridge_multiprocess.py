@@ -1,7 +1,7 @@
 """CAN bridge and drive simulator as separate processes over ``udp_multicast``.
 
-The test starts ``python -m canfield_ros.drive_sim`` and ``python -m
-canfield_ros.can_bridge`` with the package's parameter files plus an override for the
+The test starts ``python -m canfield_ros.nodes.drive_sim`` and ``python -m
+canfield_ros.nodes.can_bridge`` with the package's parameter files plus an override for the
 bus, and drives them through rclpy only: the bridge's services and topics, and the
 simulator's ``power_cycle_motor2`` service for the fault. Runs only inside the private
 network namespace (see conftest.py).
@@ -54,9 +54,9 @@ def test_bridge_and_simulator_in_separate_processes(ros_context, tmp_path):
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
     channel = f'mp-{uuid.uuid4().hex[:10]}'
-    sim = start('canfield_ros.drive_sim', 'drive_sim', channel, tmp_path,
+    sim = start('canfield_ros.nodes.drive_sim', 'drive_sim', channel, tmp_path,
                 ['drives.yaml', 'drive_sim.yaml'])
-    bridge = start('canfield_ros.can_bridge', 'can_bridge', channel, tmp_path,
+    bridge = start('canfield_ros.nodes.can_bridge', 'can_bridge', channel, tmp_path,
                    ['drives.yaml', 'geometry.yaml', 'can_bridge.yaml'])
     probe = rclpy.create_node('probe', namespace='/canfield', context=ros_context)
     executor = SingleThreadedExecutor(context=ros_context)

@@ -8,9 +8,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from canfield_ros import canopen_protocol as cp
-from canfield_ros.canopen_protocol import Cia402Command as C
-from canfield_ros.canopen_protocol import Cia402State as S
+from canfield_ros.fieldbus import canopen_protocol as cp
+from canfield_ros.fieldbus.canopen_protocol import Cia402Command as C
+from canfield_ros.fieldbus.canopen_protocol import Cia402State as S
 
 
 # ------------------------------------------------------------------------------ COB-IDs

@@ -10,7 +10,7 @@ from rclpy.serialization import serialize_message  # the oracle: rclpy's own ser
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from canfield_ros.cdr import CdrError, read_joint_state, read_joint_trajectory
+from canfield_ros.ros.cdr import CdrError, read_joint_state, read_joint_trajectory
 
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
 values = st.lists(finite, max_size=5)

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from canfield_ros import kinematics as kin
-from canfield_ros.config import load_geometry_and_limits
+from canfield_ros.core import kinematics as kin
+from canfield_ros.ros.config import load_geometry_and_limits
 
 EXECUTABLE = shutil.which("canfield-kin", path=str(Path(sys.executable).parent))
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from canfield_ros.config import default_config_dir, load_geometry_and_limits, load_parameters
+from canfield_ros.ros.config import default_config_dir, load_geometry_and_limits, load_parameters
 
 CONFIG = default_config_dir()
 
@@ -50,6 +50,6 @@ def test_shipped_geometry_loads():
 
 def test_shared_geometry_defaults_equal_the_file():
     pytest.importorskip("rclpy")
-    from canfield_ros.parameters import GEOMETRY_PARAMETERS
+    from canfield_ros.ros.parameters import GEOMETRY_PARAMETERS
 
     assert load_parameters(CONFIG / "geometry.yaml") == GEOMETRY_PARAMETERS

@@ -1,7 +1,7 @@
 """Controller node through real rclpy publishers, subscribers and services.
 
 A fake CAN bridge stands in for can_bridge: it samples every received joint_trajectory
-with the bridge's own Hermite sampler (canfield_ros.setpoint_stream.Trajectory) and
+with the bridge's own Hermite sampler (canfield_ros.core.setpoint_stream.Trajectory) and
 publishes the result as joint_states every 10 ms (perfect tracking). Runs only inside the
 private network namespace (marker ``ros`` via the ``ros_context`` fixture).
 """
@@ -25,14 +25,14 @@ from std_srvs.srv import Trigger  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 from visualization_msgs.msg import MarkerArray  # noqa: E402
 
-from canfield_ros.controller import DEFAULT_PARAMETERS, ControllerNode  # noqa: E402
-from canfield_ros.qos import (  # noqa: E402
+from canfield_ros.nodes.controller import DEFAULT_PARAMETERS, ControllerNode  # noqa: E402
+from canfield_ros.ros.qos import (  # noqa: E402
     COMMAND_QOS,
     FEEDBACK_QOS,
     LATCHED_QOS,
     TRAJECTORY_QOS,
 )
-from canfield_ros.kinematics import (  # noqa: E402
+from canfield_ros.core.kinematics import (  # noqa: E402
     Geometry,
     Limits,
     base_angles_from_pointing,
@@ -40,8 +40,8 @@ from canfield_ros.kinematics import (  # noqa: E402
     forward_kinematics,
     tpp_from_base_angles,
 )
-from canfield_ros.ros_conversions import seconds_from_time  # noqa: E402
-from canfield_ros.setpoint_stream import Trajectory as BridgeTrajectory  # noqa: E402
+from canfield_ros.ros.ros_conversions import seconds_from_time  # noqa: E402
+from canfield_ros.core.setpoint_stream import Trajectory as BridgeTrajectory  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
@@ -403,7 +403,7 @@ def test_a_drive_not_operation_enabled_stops_the_controller(system):
     assert s.spin(lambda: "holding" in s.probe.statuses[-1].message)
     # Within DRIVE_ENABLE_GRACE a command still goes (an enable report may lag); after it,
     # commands are refused with the drive named.
-    from canfield_ros.controller import DRIVE_ENABLE_GRACE
+    from canfield_ros.nodes.controller import DRIVE_ENABLE_GRACE
     s.spin(lambda: False, DRIVE_ENABLE_GRACE + 0.1)
     statuses = len(s.probe.statuses)
     s.probe.send("base_angles", HOME)
@@ -468,7 +468,7 @@ def test_runtime_parameter_changes_are_validated(system):
 
 
 def test_defaults_equal_the_config_files():
-    from canfield_ros.config import default_config_dir, load_parameters
+    from canfield_ros.ros.config import default_config_dir, load_parameters
 
     config = {
         **load_parameters(default_config_dir() / "geometry.yaml", "/canfield/controller"),

@@ -19,12 +19,12 @@ from geometry_msgs.msg import Vector3Stamped
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from canfield_ros.controller import TRACKING_STATE_NAMES, ControllerNode
-from canfield_ros.kinematics import forward_kinematics
-from canfield_ros.qos import COMMAND_QOS, FEEDBACK_QOS
-from canfield_ros.ros_conversions import duration_from_seconds, seconds_from_time, time_from_seconds
-from canfield_ros.tracking import MAX_TRACK_POINTS, pointing_error
-from canfield_ros.tracking_scenario import GreatCircle
+from canfield_ros.nodes.controller import TRACKING_STATE_NAMES, ControllerNode
+from canfield_ros.core.kinematics import forward_kinematics
+from canfield_ros.ros.qos import COMMAND_QOS, FEEDBACK_QOS
+from canfield_ros.ros.ros_conversions import duration_from_seconds, seconds_from_time, time_from_seconds
+from canfield_ros.core.tracking import MAX_TRACK_POINTS, pointing_error
+from canfield_ros.apps.tracking_scenario import GreatCircle
 from test_controller_node import GEOMETRY, NAMESPACE, FakeBridge, Probe, arrays, last_status
 
 pytestmark = pytest.mark.ros

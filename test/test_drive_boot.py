@@ -28,12 +28,12 @@ import canopen
 import pytest
 from can.interfaces.virtual import VirtualBus
 
-from canfield_ros import canopen_protocol as cp
-from canfield_ros import drive_description as dd
-from canfield_ros.bridge_master import BridgeMaster, DriveConfig
-from canfield_ros.drive_description import HomingSettings, ObjectAddress, PdoLayout
-from canfield_ros.drive_sim import DriveSimulator, DriveSimulatorConfig
-from canfield_ros.setpoint_stream import MotionLimits
+from canfield_ros.fieldbus import canopen_protocol as cp
+from canfield_ros.fieldbus import drive_description as dd
+from canfield_ros.fieldbus.bridge_master import BridgeMaster, DriveConfig
+from canfield_ros.fieldbus.drive_description import HomingSettings, ObjectAddress, PdoLayout
+from canfield_ros.fieldbus.drive_simulator import DriveSimulator, DriveSimulatorConfig
+from canfield_ros.core.setpoint_stream import MotionLimits
 
 UNITS = cp.MotorUnits(1048576, 100.0, 1, 0.0)   # config/drives.yaml
 NODES = (1, 2, 3)
@@ -905,7 +905,7 @@ class NodeHarness:
         from rclpy.parameter import Parameter
         from std_srvs.srv import Trigger
 
-        from canfield_ros.can_bridge import CanBridgeNode
+        from canfield_ros.nodes.can_bridge import CanBridgeNode
 
         self.channel = f'boot-node-{uuid.uuid4().hex[:10]}'
         self.sim = DriveSimulator(sim_config or DriveSimulatorConfig(), interface='virtual',

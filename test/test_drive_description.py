@@ -11,8 +11,8 @@ import pytest
 from canopen.sdo.exceptions import SdoAbortedError
 from hypothesis import given, settings, strategies as st
 
-from canfield_ros import drive_description as dd
-from canfield_ros.drive_description import (BootSettings, DeviceFileError, ObjectAddress,
+from canfield_ros.fieldbus import drive_description as dd
+from canfield_ros.fieldbus.drive_description import (BootSettings, DeviceFileError, ObjectAddress,
                                             PdoLayout)
 
 NODE = 5

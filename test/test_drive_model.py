@@ -13,11 +13,11 @@ import struct
 
 import pytest
 
-from canfield_ros import canopen_protocol as cp
-from canfield_ros import drive_description as dd
-from canfield_ros.canopen_protocol import Cia402State as S
-from canfield_ros.canopen_protocol import NmtState
-from canfield_ros.drive_model import MotorModelParameters, SimulatedDrive
+from canfield_ros.fieldbus import canopen_protocol as cp
+from canfield_ros.fieldbus import drive_description as dd
+from canfield_ros.fieldbus.canopen_protocol import Cia402State as S
+from canfield_ros.fieldbus.canopen_protocol import NmtState
+from canfield_ros.fieldbus.drive_model import MotorModelParameters, SimulatedDrive
 
 NODE = 2
 MASTER = 127

@@ -23,12 +23,12 @@ import can
 import pytest
 
 import harness
-from canfield_ros import canopen_protocol as cp
-from canfield_ros import drive_description as dd
-from canfield_ros.can_bus import FrameDispatcher, multicast_group_for, open_bus
-from canfield_ros.canopen_protocol import Cia402State as S
-from canfield_ros.config import load_parameters
-from canfield_ros.drive_sim import DriveSimulator, DriveSimulatorConfig
+from canfield_ros.fieldbus import canopen_protocol as cp
+from canfield_ros.fieldbus import drive_description as dd
+from canfield_ros.fieldbus.can_bus import FrameDispatcher, multicast_group_for, open_bus
+from canfield_ros.fieldbus.canopen_protocol import Cia402State as S
+from canfield_ros.ros.config import load_parameters
+from canfield_ros.fieldbus.drive_simulator import DriveSimulator, DriveSimulatorConfig
 
 REPO = Path(__file__).resolve().parent.parent
 MASTER = 127
@@ -355,7 +355,7 @@ def yaml_defaults() -> dict:
 
 
 def test_node_defaults_equal_config_files(ros_context):
-    from canfield_ros.drive_sim import DriveSimulatorNode
+    from canfield_ros.nodes.drive_sim import DriveSimulatorNode
 
     node = DriveSimulatorNode(context=ros_context)
     try:
@@ -389,7 +389,7 @@ def test_node_fault_parameters_and_services(ros_context, ros_executor, spin_unti
     from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger
 
-    from canfield_ros.drive_sim import DriveSimulatorNode
+    from canfield_ros.nodes.drive_sim import DriveSimulatorNode
 
     channel = unique_channel()
     master = TestMaster(open_bus('virtual', channel))
@@ -459,7 +459,7 @@ def test_node_fault_parameters_and_services(ros_context, ros_executor, spin_unti
 def test_node_sdo_and_identity_fault_parameters(ros_context, ros_executor, spin_until):
     from rclpy.parameter import Parameter
 
-    from canfield_ros.drive_sim import DriveSimulatorNode
+    from canfield_ros.nodes.drive_sim import DriveSimulatorNode
 
     channel = unique_channel()
     master = TestMaster(open_bus('virtual', channel))
@@ -529,7 +529,7 @@ def test_node_sdo_and_identity_fault_parameters(ros_context, ros_executor, spin_
 # ------------------------------------------------------------------------------ processes
 @pytest.mark.netns
 def test_drive_sim_executable_over_udp_multicast(tmp_path):
-    """The simulator as its own process (``python -m canfield_ros.drive_sim``, with the
+    """The simulator as its own process (``python -m canfield_ros.nodes.drive_sim``, with the
     package's parameter files) answers a master in this process over udp_multicast."""
     channel = unique_channel()
     env = dict(os.environ, ROS_LOG_DIR=str(tmp_path), PYTHONUNBUFFERED='1')
@@ -540,7 +540,7 @@ def test_drive_sim_executable_over_udp_multicast(tmp_path):
                          f'    can_channel: {channel}\n'
                          '    publish_ground_truth: false\n')
     process = subprocess.Popen(
-        [sys.executable, '-m', 'canfield_ros.drive_sim', '--ros-args',
+        [sys.executable, '-m', 'canfield_ros.nodes.drive_sim', '--ros-args',
          '--params-file', str(REPO / 'config' / 'drives.yaml'),
          '--params-file', str(REPO / 'config' / 'drive_sim.yaml'),
          '--params-file', str(overrides)],

@@ -14,11 +14,11 @@ import pytest
 from canopen import objectdictionary as cod
 from canopen.objectdictionary import datatypes as dt
 
-from canfield_ros import canopen_protocol as cp
-from canfield_ros import drive_description as dd
-from canfield_ros.canopen_protocol import Cia402State as S
-from canfield_ros.canopen_protocol import NmtState
-from canfield_ros.drive_model import SdoWriteError, SimulatedDrive
+from canfield_ros.fieldbus import canopen_protocol as cp
+from canfield_ros.fieldbus import drive_description as dd
+from canfield_ros.fieldbus.canopen_protocol import Cia402State as S
+from canfield_ros.fieldbus.canopen_protocol import NmtState
+from canfield_ros.fieldbus.drive_model import SdoWriteError, SimulatedDrive
 
 NODE = 3
 MASTER = 127
@@ -573,7 +573,7 @@ def test_identity_override():
 
 # ------------------------------------------------------------------ EDS
 def test_builtin_eds_is_the_simulator_dictionary(tmp_path):
-    from canfield_ros.drive_sim import main
+    from canfield_ros.nodes.drive_sim import main
 
     path = tmp_path / 'sim.eds'
     main(['--write-eds', str(path)])
@@ -591,7 +591,7 @@ def test_builtin_eds_is_the_simulator_dictionary(tmp_path):
 
 
 def test_write_eds_to_an_unwritable_path_fails_clearly(tmp_path):
-    from canfield_ros.drive_sim import main
+    from canfield_ros.nodes.drive_sim import main
 
     target = tmp_path / 'no such dir' / 'x.eds'
     with pytest.raises(SystemExit) as exit_info:
@@ -603,7 +603,7 @@ def test_write_eds_to_an_unwritable_path_fails_clearly(tmp_path):
 
 def test_simulator_starts_from_a_given_device_file(tmp_path):
     """device_files: each drive is built from its file, read as the bridge reads it."""
-    from canfield_ros.drive_sim import DriveSimulatorConfig
+    from canfield_ros.fieldbus.drive_simulator import DriveSimulatorConfig
 
     text = dd.BUILTIN_EDS.read_text()
     text = text.replace('[1017]\nParameterName=Producer heartbeat time\nObjectType=0x7\n'

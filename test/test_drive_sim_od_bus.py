@@ -13,9 +13,9 @@ from pathlib import Path
 import canopen
 import pytest
 
-from canfield_ros import canopen_protocol as cp
-from canfield_ros import drive_description as dd
-from canfield_ros.drive_sim import DriveSimulatorConfig
+from canfield_ros.fieldbus import canopen_protocol as cp
+from canfield_ros.fieldbus import drive_description as dd
+from canfield_ros.fieldbus.drive_simulator import DriveSimulatorConfig
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -101,7 +101,7 @@ def test_boot_from_factory_defaults_over_the_bus(network_and_simulator):
 def run_drive_sim(arguments: list[str], tmp_path: Path,
                   timeout: float = 60.0) -> subprocess.CompletedProcess:
     env = dict(os.environ, ROS_LOG_DIR=str(tmp_path), PYTHONUNBUFFERED='1')
-    return subprocess.run([sys.executable, '-m', 'canfield_ros.drive_sim', *arguments],
+    return subprocess.run([sys.executable, '-m', 'canfield_ros.nodes.drive_sim', *arguments],
                           cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout)
 
 

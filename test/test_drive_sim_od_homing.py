@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from canfield_ros import canopen_protocol as cp
-from canfield_ros import drive_description as dd
-from canfield_ros.canopen_protocol import Cia402State as S
+from canfield_ros.fieldbus import canopen_protocol as cp
+from canfield_ros.fieldbus import drive_description as dd
+from canfield_ros.fieldbus.canopen_protocol import Cia402State as S
 from test_drive_sim_od import UNITS, Cycle, SdoClient, booted
 
 HOMING_BIT = 0x10

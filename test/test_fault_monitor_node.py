@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import harness
-from canfield_ros.config import load_geometry_and_limits, load_parameters
+from canfield_ros.ros.config import load_geometry_and_limits, load_parameters
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config'
 JOINTS = ['theta1', 'theta2', 'theta3']
@@ -29,7 +29,7 @@ FAULT_KEYS = ['motor', 'stuck_angle', 'stuck_motors', 'stuck_angles', 'cause', '
 
 
 def test_parameter_defaults_equal_the_config_files():
-    from canfield_ros.fault_monitor import DEFAULT_PARAMETERS, parameter_descriptors
+    from canfield_ros.nodes.fault_monitor import DEFAULT_PARAMETERS, parameter_descriptors
 
     own = load_parameters(CONFIG / 'fault_monitor.yaml', '/canfield/fault_monitor')
     geometry = load_parameters(CONFIG / 'geometry.yaml', '/canfield/fault_monitor')
@@ -58,8 +58,8 @@ class Probe:
         from std_srvs.srv import Trigger
         from visualization_msgs.msg import Marker
 
-        from canfield_ros.fault_monitor import FaultMonitorNode
-        from canfield_ros.qos import DIAGNOSTICS_QOS, FEEDBACK_QOS, LATCHED_QOS
+        from canfield_ros.nodes.fault_monitor import FaultMonitorNode
+        from canfield_ros.ros.qos import DIAGNOSTICS_QOS, FEEDBACK_QOS, LATCHED_QOS
 
         self.monitor = FaultMonitorNode(
             context=context,
@@ -185,14 +185,14 @@ def level(status) -> int:
 
 
 def cloud_points(cloud) -> np.ndarray:
-    from canfield_ros.workspace_msgs import points_from_point_cloud
+    from canfield_ros.ros.workspace_msgs import points_from_point_cloud
 
     return points_from_point_cloud(cloud)
 
 
 def expected_points(stuck_motor=None, stuck_angle=None) -> np.ndarray:
-    from canfield_ros.workspace import direction_grid, nominal_workspace, reduced_workspace
-    from canfield_ros.workspace_msgs import workspace_points
+    from canfield_ros.core.workspace import direction_grid, nominal_workspace, reduced_workspace
+    from canfield_ros.ros.workspace_msgs import workspace_points
 
     geometry, limits = load_geometry_and_limits()
     grid = direction_grid(45, 180)
@@ -246,7 +246,7 @@ def test_saturated_torque_at_standstill_publishes_the_reduced_workspace(probe):
     expected = expected_points(2, 1.7)
     np.testing.assert_allclose(cloud_points(probe.clouds[-1]), expected, atol=1e-6)
     assert len(probe.markers[-1].points) == expected.shape[0]
-    from canfield_ros.workspace import direction_grid, reduced_workspace
+    from canfield_ros.core.workspace import direction_grid, reduced_workspace
 
     geometry, limits = load_geometry_and_limits()
     reduced = reduced_workspace(geometry, limits, 2, 1.7, direction_grid(45, 180))
@@ -422,7 +422,7 @@ def test_runtime_parameter_changes_are_validated(probe):
 def test_bad_start_up_parameters_raise_value_errors(ros_context):
     from rclpy.parameter import Parameter
 
-    from canfield_ros.fault_monitor import FaultMonitorNode
+    from canfield_ros.nodes.fault_monitor import FaultMonitorNode
 
     for name, value, match in (('following_error_min_effort', 3.9, 'stall_effort'),
                                ('heartbeat_timeout', 0.001, 'drive_heartbeat_period'),

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 import harness
-from canfield_ros.config import load_geometry_and_limits
+from canfield_ros.ros.config import load_geometry_and_limits
 
 JOINTS = ['theta1', 'theta2', 'theta3']
 COUNT = 2 * math.pi / (1048576 * 100)  # rad per encoder count (config/drives.yaml)
@@ -39,10 +39,10 @@ class Scenario:
         from sensor_msgs.msg import JointState, PointCloud2
         from std_srvs.srv import Trigger
 
-        from canfield_ros.can_bridge import CanBridgeNode
-        from canfield_ros.drive_sim import DriveSimulator
-        from canfield_ros.fault_monitor import FaultMonitorNode
-        from canfield_ros.qos import LATCHED_QOS
+        from canfield_ros.nodes.can_bridge import CanBridgeNode
+        from canfield_ros.fieldbus.drive_simulator import DriveSimulator
+        from canfield_ros.nodes.fault_monitor import FaultMonitorNode
+        from canfield_ros.ros.qos import LATCHED_QOS
 
         self.channel = harness.unique_channel('fault')
         self.sim = DriveSimulator(interface='virtual', channel=self.channel).start()
@@ -134,8 +134,8 @@ def scenario(ros_context):
 
 
 def reduced_points(motor: int, angle: float) -> np.ndarray:
-    from canfield_ros.workspace import direction_grid, reduced_workspace
-    from canfield_ros.workspace_msgs import workspace_points
+    from canfield_ros.core.workspace import direction_grid, reduced_workspace
+    from canfield_ros.ros.workspace_msgs import workspace_points
 
     geometry, limits = load_geometry_and_limits()
     return workspace_points(reduced_workspace(geometry, limits, motor, angle,
@@ -144,8 +144,8 @@ def reduced_points(motor: int, angle: float) -> np.ndarray:
 
 def nominal_points() -> np.ndarray:
     """The nominal workspace cloud the core computes on the monitor's grid (the defaults)."""
-    from canfield_ros.workspace import direction_grid, nominal_workspace
-    from canfield_ros.workspace_msgs import workspace_points
+    from canfield_ros.core.workspace import direction_grid, nominal_workspace
+    from canfield_ros.ros.workspace_msgs import workspace_points
 
     geometry, limits = load_geometry_and_limits()
     return workspace_points(nominal_workspace(geometry, limits, direction_grid(45, 180)))
@@ -155,7 +155,7 @@ def check_fault_and_workspace(scenario: Scenario, motor: int, angle: float) -> d
     """The fault names ``motor`` stuck at ~``angle``; the cloud is the core's answer."""
     from diagnostic_msgs.msg import DiagnosticStatus
 
-    from canfield_ros.workspace_msgs import points_from_point_cloud
+    from canfield_ros.ros.workspace_msgs import points_from_point_cloud
 
     scenario.wait_for(lambda: scenario.stuck() == str(motor), 3.0, f'motor {motor} stuck')
     values = scenario.values()
@@ -271,7 +271,7 @@ def test_a_quick_reboot_mid_slew_is_reported_and_held(scenario):
 def test_clear_fault_only_after_the_drive_recovered(scenario):
     from diagnostic_msgs.msg import DiagnosticStatus
 
-    from canfield_ros.workspace_msgs import points_from_point_cloud
+    from canfield_ros.ros.workspace_msgs import points_from_point_cloud
 
     scenario.enable()
     scenario.wait_until_at([2.0, 2.0, 2.0])

@@ -18,11 +18,11 @@ import can
 import numpy as np
 import pytest
 
-from canfield_ros import canopen_protocol as cp
-from canfield_ros import drive_description as dd
-from canfield_ros.canopen_protocol import Cia402State as S
-from canfield_ros.canopen_protocol import NmtState
-from canfield_ros.drive_model import MotorModelParameters, SimulatedDrive
+from canfield_ros.fieldbus import canopen_protocol as cp
+from canfield_ros.fieldbus import drive_description as dd
+from canfield_ros.fieldbus.canopen_protocol import Cia402State as S
+from canfield_ros.fieldbus.canopen_protocol import NmtState
+from canfield_ros.fieldbus.drive_model import MotorModelParameters, SimulatedDrive
 
 NODE = 1
 MASTER = 127
@@ -250,9 +250,9 @@ class BridgeOnVirtualBus:
     record of each cycle's deadline and the stream time it sampled."""
 
     def __init__(self, **master_kwargs) -> None:
-        from canfield_ros.bridge_master import BridgeMaster, DriveConfig
-        from canfield_ros.drive_sim import DriveSimulator
-        from canfield_ros.setpoint_stream import MotionLimits
+        from canfield_ros.fieldbus.bridge_master import BridgeMaster, DriveConfig
+        from canfield_ros.fieldbus.drive_simulator import DriveSimulator
+        from canfield_ros.core.setpoint_stream import MotionLimits
 
         channel = f'ff-{uuid.uuid4().hex[:8]}'
         self.sim = DriveSimulator(interface='virtual', channel=channel).start()
@@ -364,8 +364,8 @@ def test_without_feedforward_the_offset_is_zero_and_the_sample_is_the_next_sync(
 
 
 def test_a_drive_lag_time_leads_only_without_a_velocity_offset():
-    from canfield_ros.bridge_master import BridgeMaster, DriveConfig
-    from canfield_ros.setpoint_stream import MotionLimits
+    from canfield_ros.fieldbus.bridge_master import BridgeMaster, DriveConfig
+    from canfield_ros.core.setpoint_stream import MotionLimits
 
     without_offset = dd.PdoLayout.from_strings([['0x6040', '0x607A']],
                                                [['0x6041', '0x6064', '0x6077']])

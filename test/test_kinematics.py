@@ -9,7 +9,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from canfield_ros import kinematics as kin
+from canfield_ros.core import kinematics as kin
 
 GEOMETRY = kin.Geometry(0.08, 0.12)
 LIMITS = kin.Limits((0.35,) * 3, (3.05,) * 3, 0.036, 0.12)

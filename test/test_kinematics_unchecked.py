@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import canfield_ros.kinematics as kin
+import canfield_ros.core.kinematics as kin
 
 GEOMETRY = kin.Geometry(0.08, 0.12)
 LIMITS = kin.Limits((0.35,) * 3, (3.05,) * 3, 0.036, 0.12)

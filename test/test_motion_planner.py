@@ -1,4 +1,4 @@
-"""Tests of canfield_ros.motion_planner: validation, paths, timing, replacement, degraded mode.
+"""Tests of canfield_ros.core.motion_planner: validation, paths, timing, replacement, degraded mode.
 
 Pure numpy, no ROS. Property tests are seeded (the conftest's hypothesis profile is
 derandomized, and every @settings here says so too).
@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from canfield_ros.kinematics import (
+from canfield_ros.core.kinematics import (
     Geometry,
     Limits,
     base_angles_from_pointing,
@@ -24,16 +24,16 @@ from canfield_ros.kinematics import (
     reach_margin,
     singularity_measures,
 )
-from canfield_ros.motion_planner import (
+from canfield_ros.core.motion_planner import (
     CommandRejected,
     MotionPlanner,
     MotionState,
     PlannerSettings,
     Trajectory,
 )
-from canfield_ros.setpoint_stream import Trajectory as BridgeTrajectory
-from canfield_ros.time_law import Brake, TrapezoidTimeLaw, trajectory_sample_times
-from canfield_ros.workspace import pointing_with_stuck_motor
+from canfield_ros.core.setpoint_stream import Trajectory as BridgeTrajectory
+from canfield_ros.core.time_law import Brake, TrapezoidTimeLaw, trajectory_sample_times
+from canfield_ros.core.workspace import pointing_with_stuck_motor
 
 GEOMETRY = Geometry(0.08, 0.12)
 LIMITS = Limits((0.35,) * 3, (3.05,) * 3, 0.036, 0.12)
@@ -378,7 +378,7 @@ def test_path_through_the_unreachable_is_rejected_with_where():
 
 
 def test_knee_in_start_is_refused_for_pointing(planner):
-    from canfield_ros.kinematics import KNEE_IN
+    from canfield_ros.core.kinematics import KNEE_IN
     knee_in = base_angles_from_pointing(GEOMETRY, [0.0, 0.0, 0.06], branches=[KNEE_IN, 0, 0]).base_angles
     with pytest.raises(CommandRejected, match="knee-out"):
         planner.plan_pointing(at_rest(knee_in), [0.1, 0.0, 0.06], 0.0)
@@ -516,7 +516,7 @@ def _vector_law(law, t):
 @given(st.floats(0.01, 50.0), st.floats(0.01, 500.0), st.floats(0.0, 2.0), st.lists(st.floats(-1.0, 5.0), max_size=4),
        st.sampled_from([0.001, 0.002, 0.02, 0.5]))
 def test_sample_times_cover_the_motion_and_the_law_equals_the_array_code(rate, acceleration, delay, knots, period):
-    from canfield_ros.motion_planner import MAX_PLAN_DURATION, MAX_PLAN_POINTS
+    from canfield_ros.core.motion_planner import MAX_PLAN_DURATION, MAX_PLAN_POINTS
 
     law = TrapezoidTimeLaw.fastest(rate, acceleration, delay)
     duration = law.delay + law.duration
@@ -544,7 +544,7 @@ def test_sample_times_cover_the_motion_and_the_law_equals_the_array_code(rate, a
 @DERANDOMIZED
 @given(reachable_pointing, reachable_pointing, st.floats(0.05, 0.95))
 def test_blend_refused_at_start_implies_the_full_blend_is_refused(first, second, fraction):
-    from canfield_ros.motion_planner import _BLEND_ACCEPT
+    from canfield_ros.core.motion_planner import _BLEND_ACCEPT
 
     planner = MotionPlanner(make_settings())
     plan = planner.plan_pointing(at_rest(), first, 0.0)

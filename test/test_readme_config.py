@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from canfield_ros.config import default_config_dir, load_parameters
+from canfield_ros.ros.config import default_config_dir, load_parameters
 
 ROOT = Path(__file__).resolve().parent.parent
 README = (ROOT / 'README.md').read_text(encoding='utf-8')

@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-from canfield_ros.setpoint_stream import (MAX_TRAJECTORY_DURATION, MAX_TRAJECTORY_POINTS,
+from canfield_ros.core.setpoint_stream import (MAX_TRAJECTORY_DURATION, MAX_TRAJECTORY_POINTS,
                                           MotionLimits, SetpointStream, make_trajectory)
 
 LIMITS = MotionLimits.uniform(0.35, 3.05, 2.0, 10.0)
@@ -127,8 +127,8 @@ def test_points_outside_the_limits_are_named_and_counted():
 
 
 # ------------------------------------------------------------------ the planner
-from canfield_ros.kinematics import Geometry, Limits, base_angles_from_pointing  # noqa: E402
-from canfield_ros.motion_planner import (MAX_JOINT_VELOCITY, MAX_PLAN_POINTS,  # noqa: E402
+from canfield_ros.core.kinematics import Geometry, Limits, base_angles_from_pointing  # noqa: E402
+from canfield_ros.core.motion_planner import (MAX_JOINT_VELOCITY, MAX_PLAN_POINTS,  # noqa: E402
                                          CommandRejected, MotionPlanner, MotionState,
                                          PlannerSettings)
 
@@ -182,7 +182,7 @@ def test_the_fastest_settings_still_plan_a_motion_that_moves():
 
 def test_a_plan_with_more_points_than_the_bridge_takes_is_refused(monkeypatch):
     """The settings check estimates; the planner itself refuses any plan beyond the bound."""
-    import canfield_ros.motion_planner as motion_planner
+    import canfield_ros.core.motion_planner as motion_planner
 
     planner = MotionPlanner(planner_settings())
     target = HOME + np.array([0.5, -0.3, 0.4])

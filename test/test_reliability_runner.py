@@ -25,14 +25,14 @@ REPO = Path(__file__).resolve().parent.parent
 
 pytestmark = pytest.mark.ros
 
-#: A node process run through canfield_ros.runner.run_node; SIGINT arrives in the middle
+#: A node process run through canfield_ros.ros.runner.run_node; SIGINT arrives in the middle
 #: of the conversion of the first message it takes.
 SIGNAL_IN_TAKE = textwrap.dedent('''
     import os, signal, sys
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
-    from canfield_ros.qos import FEEDBACK_QOS
-    from canfield_ros.runner import run_node
+    from canfield_ros.ros.qos import FEEDBACK_QOS
+    from canfield_ros.ros.runner import run_node
 
     def hook(frame, event, arg):
         if event == 'call' and frame.f_code.co_name == 'position' \\
@@ -60,7 +60,7 @@ def test_sigint_inside_a_message_take_stops_the_node_cleanly(ros_context):
     import rclpy
     from sensor_msgs.msg import JointState
 
-    from canfield_ros.qos import FEEDBACK_QOS
+    from canfield_ros.ros.qos import FEEDBACK_QOS
 
     process = subprocess.Popen([sys.executable, '-c', SIGNAL_IN_TAKE], cwd=REPO,
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
@@ -92,7 +92,7 @@ def test_service_callbacks_run_in_workers_and_the_rest_in_the_spinning_thread(ro
 
     from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 
-    from canfield_ros.runner import ServiceWorkerExecutor
+    from canfield_ros.ros.runner import ServiceWorkerExecutor
 
     server = rclpy.create_node('server', context=ros_context)
     client_node = rclpy.create_node('client', context=ros_context)
@@ -160,7 +160,7 @@ def test_service_callbacks_run_in_workers_and_the_rest_in_the_spinning_thread(ro
 
 
 def test_the_runner_uses_only_public_rclpy():
-    from canfield_ros import runner
+    from canfield_ros.ros import runner
 
     source = inspect.getsource(runner)
     code = '\n'.join(line for line in source.splitlines()

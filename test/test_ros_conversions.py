@@ -1,11 +1,11 @@
-"""Tests of the diagnostic-value readers of canfield_ros.ros_conversions (no nodes)."""
+"""Tests of the diagnostic-value readers of canfield_ros.ros.ros_conversions (no nodes)."""
 import math
 
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
 
-from canfield_ros import ros_conversions as rc
+from canfield_ros.ros import ros_conversions as rc
 
 
 def test_diagnostic_values_read_back():

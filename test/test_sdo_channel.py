@@ -5,8 +5,8 @@ from __future__ import annotations
 import can
 import pytest
 
-from canfield_ros.drive_boot import BootError, SdoChannel
-from canfield_ros.drive_description import (ObjectAddress, SdoRead, SdoWrite,
+from canfield_ros.fieldbus.drive_boot import BootError, SdoChannel
+from canfield_ros.fieldbus.drive_description import (ObjectAddress, SdoRead, SdoWrite,
                                             simulated_drive_object_dictionary)
 
 NODE = 1

@@ -13,7 +13,23 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SOURCES = sorted((REPO / 'canfield_ros').glob('*.py')) + sorted((REPO / 'scripts').glob('*.py'))
+SOURCES = sorted((REPO / 'canfield_ros').rglob('*.py')) + sorted((REPO / 'scripts').glob('*.py'))
+#: The package and its layer subpackages (docs/architecture.md): ``from <package> import x``
+#: binds a module.
+PACKAGES = {'canfield_ros'} | {f'canfield_ros.{p.name}' for p in (REPO / 'canfield_ros').iterdir()
+                               if (p / '__init__.py').is_file()}
+
+
+def _module_of(path: Path) -> tuple[str, str]:
+    """(dotted module name, dotted package) of a file inside canfield_ros/, else ('', '')."""
+    try:
+        relative = path.resolve().relative_to(REPO)
+    except ValueError:
+        return '', ''
+    if not relative.parts or relative.parts[0] != 'canfield_ros':
+        return '', ''
+    package = '.'.join(relative.parts[:-1])
+    return f'{package}.{relative.stem}', package
 
 
 def _private(name: str) -> bool:
@@ -24,24 +40,26 @@ def _imported_module(node: ast.ImportFrom, path: Path) -> str:
     """Absolute dotted name of the module ``node`` imports from."""
     if not node.level:
         return node.module or ''
-    package = 'canfield_ros' if path.parent.name == 'canfield_ros' else ''
+    package = _module_of(path)[1]
+    for _ in range(node.level - 1):
+        package = package.rpartition('.')[0]
     return '.'.join(part for part in (package, node.module or '') if part)
 
 
 def seam_violations(source: str, path: Path) -> list[str]:
     """Every use of another canfield_ros module's private name in ``source``."""
-    own_module = f'canfield_ros.{path.stem}' if path.parent.name == 'canfield_ros' else ''
+    own_module = _module_of(path)[0]
     tree = ast.parse(source, filename=str(path))
     module_aliases: dict[str, str] = {}
     found = []
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom):
             module = _imported_module(node, path)
-            if module == 'canfield_ros':
+            if module in PACKAGES:
                 for alias in node.names:
                     if _private(alias.name):
                         found.append(f'{path.name}:{node.lineno}: from {module} import {alias.name}')
-                    module_aliases[alias.asname or alias.name] = f'canfield_ros.{alias.name}'
+                    module_aliases[alias.asname or alias.name] = f'{module}.{alias.name}'
             elif module.startswith('canfield_ros.') and module != own_module:
                 found += [f'{path.name}:{node.lineno}: from {module} import {alias.name}'
                           for alias in node.names if _private(alias.name)]
@@ -76,13 +94,13 @@ def test_no_module_uses_another_modules_private_names(path):
 
 
 @pytest.mark.parametrize('source, count', [
-    ('from canfield_ros.kinematics import _circle, Geometry\n', 1),
+    ('from canfield_ros.core.kinematics import _circle, Geometry\n', 1),
     ('from canfield_ros import kinematics as kin\nkin._U\nkin.ARM_COUNT\n', 1),
-    ('import canfield_ros.kinematics as kin\nx = kin._check_arm(1)\n', 1),
-    ('import canfield_ros.kinematics\ncanfield_ros.kinematics._Z\n', 1),
+    ('import canfield_ros.core.kinematics as kin\nx = kin._check_arm(1)\n', 1),
+    ('import canfield_ros.core.kinematics\ncanfield_ros.kinematics._Z\n', 1),
     ('from .kinematics import _U\n', 1),
     ('from canfield_ros import _private_module\n', 1),
-    ('from canfield_ros.kinematics import Geometry\nself._x\nobj._y\n', 0),
+    ('from canfield_ros.core.kinematics import Geometry\nself._x\nobj._y\n', 0),
     ('from canfield_ros import validation\nvalidation.__all__\n', 0),
 ])
 def test_the_check_finds_private_uses(source, count):
@@ -90,5 +108,12 @@ def test_the_check_finds_private_uses(source, count):
 
 
 def test_a_module_may_use_its_own_private_names():
-    source = 'from canfield_ros import workspace as ws\nws._arm_index(1)\n'
-    assert seam_violations(source, REPO / 'canfield_ros' / 'workspace.py') == []
+    source = 'from canfield_ros.core import workspace as ws\nws._arm_index(1)\n'
+    assert seam_violations(source, REPO / 'canfield_ros' / 'core' / 'workspace.py') == []
+
+
+def test_layer_packages_bind_modules():
+    assert seam_violations('from canfield_ros.core import kinematics as kin\nkin._U\n',
+                           REPO / 'canfield_ros' / 'apps' / 'example.py') != []
+    assert seam_violations('from . import kinematics\nkinematics._U\n',
+                           REPO / 'canfield_ros' / 'core' / 'example.py') != []

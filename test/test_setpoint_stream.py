@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from canfield_ros.setpoint_stream import (JOINT_NAMES, MotionLimits, SetpointStream,
+from canfield_ros.core.setpoint_stream import (JOINT_NAMES, MotionLimits, SetpointStream,
                                           braking_velocity, make_trajectory,
                                           order_by_joint_names, validate_positions)
 

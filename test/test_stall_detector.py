@@ -11,11 +11,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from canfield_ros import canopen_protocol as cp
-from canfield_ros import drive_description as dd
-from canfield_ros.drive_model import MotorModelParameters, SimulatedDrive
-from canfield_ros.setpoint_stream import MotionLimits, SetpointStream
-from canfield_ros.stall_detector import (DriveFaultKind, DriveReport, FeedbackSample,
+from canfield_ros.fieldbus import canopen_protocol as cp
+from canfield_ros.fieldbus import drive_description as dd
+from canfield_ros.fieldbus.drive_model import MotorModelParameters, SimulatedDrive
+from canfield_ros.core.setpoint_stream import MotionLimits, SetpointStream
+from canfield_ros.core.stall_detector import (DriveFaultKind, DriveReport, FeedbackSample,
                                          StallCause, StallDetector, StallThresholds,
                                          drive_report_from_values)
 

@@ -1,11 +1,11 @@
 """End-to-end tests across processes: every node its own process, as the launch file runs them.
 
 The drive simulator, CAN bridge, controller and fault monitor run as
-``python -m canfield_ros.<module>`` with the config/*.yaml files; DDS goes over loopback
+``python -m canfield_ros.nodes.<module>`` with the config/*.yaml files; DDS goes over loopback
 and CAN over ``udp_multicast`` on a channel unique to each test. The test process is the
 user: a ScenarioClient (commands, services, recording) and a probe node, spun in a
 background thread. The motor blockage is injected through the simulator's ``fault.*``
-parameters (:class:`canfield_ros.scenario.ParameterInjector`); the simulator's ground
+parameters (:class:`canfield_ros.apps.scenario.ParameterInjector`); the simulator's ground
 truth (``drive_sim/ground_truth``) shows what the motors really do.
 
 Crashes are SIGKILL (no clean-up: the bridge's master heartbeat just stops); every
@@ -31,7 +31,7 @@ from harness import (MODULES, NAMESPACE, NodeProcesses, Spinner, graph_has, wait
 # Five Python processes share two cores here, and no rerun covers for that. The two
 # flakes once absorbed by reruns had causes, fixed since (issue 11): the pybind11
 # 'Unable to convert call argument' crash in rclpy's take_message was KeyboardInterrupt
-# raised inside a message conversion on SIGINT (canfield_ros.runner no longer raises on
+# raised inside a message conversion on SIGINT (canfield_ros.ros.runner no longer raises on
 # signals), and the false stall at start-up was a late bridge aging every drive's
 # heartbeat (the monitor no longer counts an observer's stall against a drive, and a
 # lost heartbeat is a drive fault, not a stuck motor).
@@ -142,7 +142,7 @@ class Probe:
 def start_system(nodes: NodeProcesses, spinner: Spinner, context, names: tuple[str, ...],
                  probe_topics: tuple[str, ...] | None = None):
     """Start ``names`` as processes, wait until they serve; returns (client, probe)."""
-    from canfield_ros.scenario import ScenarioClient
+    from canfield_ros.apps.scenario import ScenarioClient
     ready = {'drive_sim': 'drive_sim/power_cycle_motor1', 'can_bridge': 'can_bridge/enable',
              'controller': 'enable', 'fault_monitor': 'clear_fault'}
     # The bridge last, once the others are up: on 2 cores, the start-up of several Python
@@ -211,7 +211,7 @@ class RecordingInjector:
 # ======================================================================================
 def test_failure_scenario_across_processes(nodes, spinner, ros_context):
     """The main job's scenario, every node its own process, the blockage via parameters."""
-    from canfield_ros.scenario import ParameterInjector, ScenarioOptions, run_failure_scenario
+    from canfield_ros.apps.scenario import ParameterInjector, ScenarioOptions, run_failure_scenario
 
     client, _ = start_system(nodes, spinner, ros_context, MODULES, probe_topics=())
     injector = RecordingInjector(ParameterInjector(client))
@@ -393,7 +393,7 @@ def test_restarted_fault_monitor_republishes_fault_and_workspace(nodes, spinner,
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
     from builtin_interfaces.msg import Duration
 
-    from canfield_ros.scenario import ParameterInjector
+    from canfield_ros.apps.scenario import ParameterInjector
 
     client, probe = start_system(nodes, spinner, ros_context,
                                  ('drive_sim', 'can_bridge', 'fault_monitor'))

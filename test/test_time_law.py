@@ -1,5 +1,5 @@
-"""Tests of canfield_ros.time_law (the trapezoid, the brake, the sample times) and
-canfield_ros.planning_paths (the joint paths and the great circle), through their public API.
+"""Tests of canfield_ros.core.time_law (the trapezoid, the brake, the sample times) and
+canfield_ros.core.planning_paths (the joint paths and the great circle), through their public API.
 
 Each law is checked against what it must be independently of its code: the derivatives
 against finite differences of the positions, the end points, the caps.
@@ -14,14 +14,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from canfield_ros.kinematics import (
+from canfield_ros.core.kinematics import (
     Geometry,
     Limits,
     base_angles_from_pointing,
     direction_from_tilt_azimuth,
     tilt_azimuth_from_direction,
 )
-from canfield_ros.planning_paths import (
+from canfield_ros.core.planning_paths import (
     CURVED_PATH_HEADROOM,
     JointPath,
     great_circle_poses,
@@ -29,7 +29,7 @@ from canfield_ros.planning_paths import (
     uniform_derivative,
     unit_vector,
 )
-from canfield_ros.time_law import Brake, TrapezoidTimeLaw, trajectory_sample_times
+from canfield_ros.core.time_law import Brake, TrapezoidTimeLaw, trajectory_sample_times
 
 DERANDOMIZED = settings(derandomize=True, max_examples=40, deadline=None)
 GEOMETRY = Geometry(0.08, 0.12)

@@ -1,4 +1,4 @@
-"""Tracking core (canfield_ros.tracking): targets, feed-forward rates, limits, degraded mode.
+"""Tracking core (canfield_ros.core.tracking): targets, feed-forward rates, limits, degraded mode.
 
 Pure numpy, no ROS. The maths is checked against independent methods: the analytic great
 circle, finite differences of the closed-form inverse kinematics, and a brute-force search
@@ -13,15 +13,15 @@ import numpy as np
 import pytest
 from hypothesis import given, settings as hypothesis_settings, strategies as st
 
-from canfield_ros.controller import DEFAULT_PARAMETERS, settings_from_parameters
-from canfield_ros.kinematics import (
+from canfield_ros.nodes.controller import DEFAULT_PARAMETERS, settings_from_parameters
+from canfield_ros.core.kinematics import (
     base_angles_from_pointing,
     direction_from_tilt_azimuth,
     forward_kinematics,
     tilt_azimuth_from_direction,
 )
-from canfield_ros.motion_planner import CommandRejected, MotionState
-from canfield_ros.tracking import (
+from canfield_ros.core.motion_planner import CommandRejected, MotionState
+from canfield_ros.core.tracking import (
     MAX_TRACK_DURATION,
     MAX_TRACK_POINTS,
     Tracker,
@@ -29,8 +29,8 @@ from canfield_ros.tracking import (
     make_target_track,
     pointing_error,
 )
-from canfield_ros.tracking_scenario import GreatCircle, sky_pass
-from canfield_ros.workspace import pointing_with_stuck_motor
+from canfield_ros.apps.tracking_scenario import GreatCircle, sky_pass
+from canfield_ros.core.workspace import pointing_with_stuck_motor
 
 SETTINGS = settings_from_parameters(dict(DEFAULT_PARAMETERS))
 GEOMETRY = SETTINGS.geometry

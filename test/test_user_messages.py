@@ -9,12 +9,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from canfield_ros import canopen_protocol as cp
-from canfield_ros import kinematics as kin
-from canfield_ros import setpoint_stream as ss
-from canfield_ros import stall_detector as sd
-from canfield_ros import workspace as ws
-from canfield_ros.drive_model import SimulatedDrive
+from canfield_ros.fieldbus import canopen_protocol as cp
+from canfield_ros.core import kinematics as kin
+from canfield_ros.core import setpoint_stream as ss
+from canfield_ros.core import stall_detector as sd
+from canfield_ros.core import workspace as ws
+from canfield_ros.fieldbus.drive_model import SimulatedDrive
 
 GEOMETRY = kin.Geometry(b=0.08, l=0.12)
 LIMITS = kin.Limits(motor_lower=[0.35] * 3, motor_upper=[3.05] * 3, plunge_lower=0.036,
@@ -59,8 +59,8 @@ def test_messages_show_numpy_values_as_plain_numbers(provoke, expected):
 
 
 def test_controller_parameter_refusals_show_plain_numbers():
-    from canfield_ros.controller import DEFAULT_PARAMETERS, settings_from_parameters
-    from canfield_ros.motion_planner import PlannerSettings
+    from canfield_ros.nodes.controller import DEFAULT_PARAMETERS, settings_from_parameters
+    from canfield_ros.core.motion_planner import PlannerSettings
 
     assert isinstance(settings_from_parameters(dict(DEFAULT_PARAMETERS)), PlannerSettings)
     for home, words in (([np.float64(1.5), 0.0, 0.09], 'home_pointing tilt 1.5 rad'),

@@ -1,11 +1,11 @@
-"""Tests of canfield_ros.validation: what passes, what is refused, and how it is shown."""
+"""Tests of canfield_ros.core.validation: what passes, what is refused, and how it is shown."""
 import array
 import math
 
 import numpy as np
 import pytest
 
-from canfield_ros import validation as v
+from canfield_ros.core import validation as v
 
 
 @pytest.mark.parametrize('value, text', [

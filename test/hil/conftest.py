@@ -177,7 +177,7 @@ def start_python(
 ) -> subprocess.Popen:
     """Start ``args`` under this interpreter (the repo's venv python) as a new process.
 
-    ``args`` are the interpreter's arguments, e.g. ``['-m', 'canfield_ros.drive_sim']``
+    ``args`` are the interpreter's arguments, e.g. ``['-m', 'canfield_ros.nodes.drive_sim']``
     or ``['-c', code]``. The child inherits the environment (plus ``env``), runs
     unbuffered, in the repo root unless ``cwd`` is given, and in its own process
     group so that it and its children can be signalled together.

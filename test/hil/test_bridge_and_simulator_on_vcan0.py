@@ -1,6 +1,6 @@
 """HIL scenario: ``drive_sim`` and ``can_bridge`` as separate processes on SocketCAN vcan0.
 
-Both executables run as a user starts them on a robot (``python -m canfield_ros.<node>
+Both executables run as a user starts them on a robot (``python -m canfield_ros.nodes.<node>
 --ros-args --params-file config/... -p can_interface:=socketcan -p can_channel:=vcan0``,
 plus one file of wider timing tolerances, :data:`HIL_PARAMETERS`); the test talks to
 them only through ROS (rclpy in this process) and reads the bus only through the tier's
@@ -99,9 +99,9 @@ pytestmark = [pytest.mark.netns, pytest.mark.timeout(600)]
 
 
 def node_command(module: str, node: str, channel: str, hil_params: pathlib.Path) -> list[str]:
-    """``-m canfield_ros.<module> --ros-args ...`` as documented for vcan0, plus
+    """``-m canfield_ros.nodes.<module> --ros-args ...`` as documented for vcan0, plus
     ``hil_params`` (:data:`HIL_PARAMETERS`) after the package's files."""
-    args = ['-m', f'canfield_ros.{module}', '--ros-args']
+    args = ['-m', f'canfield_ros.nodes.{module}', '--ros-args']
     for path in (*(CONFIG / name for name in ('geometry.yaml', 'drives.yaml', 'can_bus.yaml',
                                               f'{node}.yaml')), hil_params):
         args += ['--params-file', str(path)]

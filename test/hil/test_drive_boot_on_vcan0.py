@@ -1,7 +1,7 @@
 """HIL: the bridge boots three simulated drives from their factory defaults on vcan0.
 
 ``drive_sim`` and ``can_bridge`` run as separate processes on SocketCAN vcan0, started as
-a user starts them (``python -m canfield_ros.<node> --ros-args --params-file config/...
+a user starts them (``python -m canfield_ros.nodes.<node> --ros-args --params-file config/...
 -p can_interface:=socketcan -p can_channel:=vcan0``). The test watches ``/diagnostics``
 until every drive's ``boot`` is ``configured``, power-cycles drive 2
 (``/canfield/drive_sim/power_cycle_motor2``) and waits until the bridge has configured it
@@ -94,8 +94,8 @@ pytestmark = [pytest.mark.netns, pytest.mark.timeout(600)]
 
 
 def node_command(module: str, channel: str, hil_params: pathlib.Path) -> list[str]:
-    """``-m canfield_ros.<module> --ros-args ...`` as documented for vcan0 (README)."""
-    args = ['-m', f'canfield_ros.{module}', '--ros-args']
+    """``-m canfield_ros.nodes.<module> --ros-args ...`` as documented for vcan0 (README)."""
+    args = ['-m', f'canfield_ros.nodes.{module}', '--ros-args']
     for path in (*(CONFIG / name for name in ('geometry.yaml', 'drives.yaml', 'can_bus.yaml',
                                               f'{module}.yaml')), hil_params):
         args += ['--params-file', str(path)]
@@ -223,7 +223,7 @@ def to_counts(theta: float) -> int:
 
 def drive_pdos() -> tuple[list[int], list[int]]:
     """Numbers of the RPDOs and TPDOs the simulated drive has (its built-in EDS)."""
-    from canfield_ros.drive_description import simulated_drive_object_dictionary
+    from canfield_ros.fieldbus.drive_description import simulated_drive_object_dictionary
 
     od = simulated_drive_object_dictionary()
     return ([n for n in range(1, 513) if 0x1400 + n - 1 in od],

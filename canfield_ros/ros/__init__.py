@@ -1,0 +1,2 @@
+"""What the ROS nodes share: QoS profiles, parameters, message conversions, the runner.
+See docs/architecture.md."""
