@@ -1,15 +1,7 @@
 """The drive simulator's ROS node (executable ``drive_sim``).
 
-:class:`DriveSimulator` (no ROS) puts :class:`~canfield_ros.fieldbus.drive_model.SimulatedDrive`
-objects, each with the object dictionary of its device file (``''``: the built-in
-simulated drive), on a python-can bus: a :class:`~canfield_ros.fieldbus.can_bus.FrameDispatcher`
-thread answers SYNC with the TPDOs due and takes NMT; every other frame goes to the drives
-that listen to its COB-ID at that moment (SDO requests, RPDOs and consumed heartbeats, as
-configured over SDO); a tick thread produces heartbeats and event-timer TPDOs and runs the
-motors and monitors between frames. The drives start from their factory defaults and are
-silent until a master (the bridge) configures them over SDO. Use it in the same process as
-the nodes (``virtual`` bus) or from tests; fault injection goes through
-:meth:`DriveSimulator.drive`, which is thread-safe.
+The simulated drives on a bus are
+:class:`~canfield_ros.fieldbus.drive_simulator.DriveSimulator` (no ROS).
 
 :class:`DriveSimulatorNode` wraps it as the ROS node ``/canfield/drive_sim`` (executable
 ``drive_sim``) with its parameters, live fault-injection parameters ``fault.*``, the
