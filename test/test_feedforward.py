@@ -118,6 +118,29 @@ def ramp_errors(*, lead: float, feed_forward: bool, seconds: float = 3.0,
     return np.array(errors[-round(1.0 / PERIOD):])
 
 
+
+def test_a_master_that_stops_leaves_the_motor_on_the_demand_not_running_on():
+    """The velocity offset belongs to the segment it came with: a master that stops (SIGSTOP,
+    SYNC lost) in mid-ramp leaves the drive holding its demand, at rest, with no torque
+    against it (a motor standing off the demand by offset x tau under torque would look
+    stuck to the monitor once the master is back)."""
+    master = CspMaster()
+    master.enable()
+    start = master.now
+    offset = round(RAMP * UNITS.counts_per_radian)
+    for _ in range(50):
+        master.send(UNITS.counts_from_angle(THETA0 + RAMP * (master.now + 2 * PERIOD - start)), offset)
+        master.sync()
+    last_target = UNITS.angle_from_counts(UNITS.counts_from_angle(THETA0 + RAMP * (master.now + PERIOD - start)))
+    # No SYNC for 0.5 s: the drive runs on its own (poll), as it would on a bus.
+    for _ in range(50):
+        master.now = round(master.now + PERIOD, 9)
+        master.drive.poll(master.now)
+        master.drive.on_frame(cp.heartbeat_cob_id(MASTER), b'\x05', master.now)
+    assert abs(master.drive.true_angle - last_target) < 1e-6
+    assert abs(master.drive.true_velocity) < 1e-6
+    assert abs(master.drive.object_value(0x6077)) <= 1   # torque actual, per mille
+
 def test_velocity_offset_interpolation_and_lead_track_a_ramp_without_lag():
     # Without feed-forward (today's bridge: the ramp at the next SYNC, no velocity offset)
     # the demand, interpolated over one period, is the ramp one period late, and a
