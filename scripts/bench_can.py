@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Benchmark of the CAN bridge's bus master: SYNC jitter, command latency, bus load.
+r"""Benchmark of the CAN bridge's bus master: SYNC jitter, command latency, bus load.
 
 Not a test: it prints figures. Every run streams a trajectory to three simulated drives
 (:class:`~canfield_ros.fieldbus.drive_simulator.DriveSimulator`) through
@@ -34,11 +34,11 @@ node, and measures
 
 Usage (udp_multicast and ``--ros`` only inside a private network namespace)::
 
-    unshare -n sh -c 'ip link set lo up; ip route add 224.0.0.0/4 dev lo; \\
-        CANFIELD_NETNS=1 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \\
+    unshare -n sh -c 'ip link set lo up; ip route add 224.0.0.0/4 dev lo; \
+        CANFIELD_NETNS=1 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
         .venv/bin/python scripts/bench_can.py --ros'
     .venv/bin/python scripts/bench_can.py --cycles 2000 --no-multiprocess   # quick look
-    unshare -rn sh -c 'ip link set lo up; ip route add 224.0.0.0/4 dev lo; \\
+    unshare -rn sh -c 'ip link set lo up; ip route add 224.0.0.0/4 dev lo; \
         CANFIELD_NETNS=1 .venv/bin/python scripts/bench_can.py --only-boot-and-load'
 """
 from __future__ import annotations

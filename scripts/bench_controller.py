@@ -242,7 +242,8 @@ def main() -> int:
 
         def base(index: int) -> None:
             offset = 0.15 * math.sin(index)
-            commands["base_angles"].publish(JointState(position=[float(v) for v in home + [offset, -offset, 0.5 * offset]]))
+            target = home + [offset, -offset, 0.5 * offset]
+            commands["base_angles"].publish(JointState(position=[float(v) for v in target]))
 
         def tpp(index: int) -> None:
             commands["tpp"].publish(JointState(name=["theta", "p", "phi"],

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Reliability soak of issue 11 (not a test: it prints figures, it never fails on them).
+r"""Reliability soak of issue 11 (not a test: it prints figures, it never fails on them).
 
 Every node runs as its own process, as test/test_system_multiprocess.py starts them:
 ``python -m canfield_ros.<node> --ros-args`` with config/geometry.yaml, drives.yaml,
@@ -43,8 +43,8 @@ Measured (the targets of issue 11):
 Everything runs inside a private network namespace (only loopback): the script refuses
 to run elsewhere. Run it as::
 
-    unshare -rn sh -c 'ip link set lo up; ip route add 224.0.0.0/4 dev lo; \\
-        CANFIELD_NETNS=1 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=42 \\
+    unshare -rn sh -c 'ip link set lo up; ip route add 224.0.0.0/4 dev lo; \
+        CANFIELD_NETNS=1 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=42 \
         .venv/bin/python scripts/soak_reliability.py --quick'
 
 ``--quick``: 30 slews (10 with stalls), 10 faults, 2 repetitions per message, a 5 s
@@ -570,7 +570,7 @@ class Soak:
 
     # ------------------------------------------------------------------ recovery
     def recover(self, why: str) -> bool:
-        """recover + clear_fault until ``fault`` is OK; False when it did not come back."""
+        """Call recover + clear_fault until ``fault`` is OK; False when it did not come back."""
         for attempt in range(3):
             self.call('can_bridge/recover', timeout=10.0, attempts=2)
             self.wait(self.probe.fault_ok, 3.0, 0.02)

@@ -19,11 +19,15 @@ from __future__ import annotations
 import os
 import re
 import socket
-from typing import Any, Callable, Iterator
+from typing import TYPE_CHECKING, Any, Callable, Iterator
 
 import pytest
 
 import harness
+
+if TYPE_CHECKING:  # the annotations only; rclpy is imported inside the fixtures, after the netns check
+    import rclpy.context
+    import rclpy.executors
 
 # hypothesis is in requirements.txt: without it the environment is broken (a failure).
 from hypothesis import HealthCheck, settings

@@ -9,13 +9,11 @@ private network namespace (marker ``ros`` via the ``ros_context`` fixture).
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
 
 import harness
-import rclpy  # noqa: E402  (a dependency: missing, the environment is broken, a failure)
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue  # noqa: E402
 from geometry_msgs.msg import PoseStamped, Vector3Stamped  # noqa: E402
 from rclpy.node import Node  # noqa: E402
@@ -527,7 +525,8 @@ def test_fault_enters_degraded_mode_and_keeps_the_stuck_motor_still(system):
     s = system
     assert s.call("enable").success
     fault = DiagnosticStatus(level=DiagnosticStatus.ERROR, name="fault_monitor", message="motor 2 stalled",
-                             values=[KeyValue(key="motor", value="2"), KeyValue(key="stuck_angle", value=repr(float(HOME[1]))),
+                             values=[KeyValue(key="motor", value="2"),
+                                     KeyValue(key="stuck_angle", value=repr(float(HOME[1]))),
                                      KeyValue(key="cause", value="following error")])
     s.probe.fault.publish(fault)
     assert s.spin(lambda: s.controller.planner.stuck_motors == {2: pytest.approx(HOME[1])})

@@ -41,7 +41,8 @@ def test_pointing_rows_equal_forward_kinematics():
 
 def test_knee_out_rows_equal_the_full_inverse_kinematics():
     rng = np.random.default_rng(9)
-    poses = np.stack([rng.uniform(0.0, 1.6, 400), rng.uniform(-np.pi, np.pi, 400), rng.uniform(0.02, 0.14, 400)], axis=-1)
+    poses = np.stack([rng.uniform(0.0, 1.6, 400), rng.uniform(-np.pi, np.pi, 400), rng.uniform(0.02, 0.14, 400)],
+                     axis=-1)
     angles, reachable = kin.knee_out_base_angles_unchecked(GEOMETRY, poses, LIMITS)
     full = kin.base_angles_from_pointing(GEOMETRY, poses, kin.KNEE_OUT, limits=LIMITS)
     np.testing.assert_array_equal(reachable, full.reachable)

@@ -505,11 +505,13 @@ def _vector_law(law, t):
     a, v, ramp = law.acceleration, law.rate, law.ramp
     in_ramp, in_decel = tau < ramp, tau > ramp + law.cruise
     back = law.duration - tau
-    s = np.where(in_ramp, 0.5 * a * tau**2, np.where(in_decel, 1.0 - 0.5 * a * back**2, 0.5 * a * ramp**2 + v * (tau - ramp)))
+    s = np.where(in_ramp, 0.5 * a * tau**2,
+                 np.where(in_decel, 1.0 - 0.5 * a * back**2, 0.5 * a * ramp**2 + v * (tau - ramp)))
     rate = np.where(in_ramp, a * tau, np.where(in_decel, a * back, v))
     accel = np.where(in_ramp, a, np.where(in_decel, -a, 0.0))
     before, after = t < law.delay, t - law.delay >= law.duration
-    return np.where(before, 0.0, np.where(after, 1.0, s)), np.where(before | after, 0.0, rate), np.where(before | after, 0.0, accel)
+    still = before | after
+    return np.where(before, 0.0, np.where(after, 1.0, s)), np.where(still, 0.0, rate), np.where(still, 0.0, accel)
 
 
 @DERANDOMIZED

@@ -212,4 +212,5 @@ def test_curved_path_derivatives_follow_its_exact_solution_and_its_caps_keep_the
     fine = np.linspace(0.0, 1.0, 2001)
     _, fine_first, fine_second = path.derivatives(fine)
     assert np.all(np.abs(fine_first) * rate <= vmax * CURVED_PATH_HEADROOM)
-    assert np.all(np.abs(fine_second) * rate**2 + np.abs(fine_first) * accel <= amax * CURVED_PATH_HEADROOM * (1 + 1e-9))
+    demand = np.abs(fine_second) * rate**2 + np.abs(fine_first) * accel
+    assert np.all(demand <= amax * CURVED_PATH_HEADROOM * (1 + 1e-9))

@@ -188,7 +188,8 @@ def _summary(report, figures: Sequence[Path], tracking=None) -> None:
             f"{normal['max_error_rad']:.2e} rad, RMS {normal['rms_error_rad']:.2e} rad",
             f"  the same pass with motor {degraded['stuck_motor']} stuck: error to the target max "
             f"{degraded['max_error_rad']:.3f} rad; to the nearest reachable direction RMS "
-            f"{degraded['rms_tracking_error_rad']:.1e} rad; stuck motor moved {degraded['stuck_motor_motion_rad']:.1e} rad",
+            f"{degraded['rms_tracking_error_rad']:.1e} rad; stuck motor moved "
+            f"{degraded['stuck_motor_motion_rad']:.1e} rad",
         ]
     lines += [f"  figure: {path}" for path in figures]
     sys.stdout.write("\n".join(lines) + "\n")

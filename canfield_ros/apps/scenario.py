@@ -70,9 +70,11 @@ class SimulatorInjector:
         self._simulator.drive(motor).inject_blockage(angle=where, reported=reported)
 
     def clear_blockage(self, motor: int) -> None:
+        """Remove the blockage of ``motor`` (1..3)."""
         self._simulator.drive(motor).clear_blockage()
 
     def blocked(self, motor: int) -> bool:
+        """Whether the simulated drive of ``motor`` is jammed now."""
         return bool(self._simulator.drive(motor).blocked)
 
 def _angle_between(first: Sequence[float], second: Sequence[float]) -> float:
@@ -149,10 +151,12 @@ class ScenarioClient(Node):
             self.workspaces.append((time.monotonic(), message))
 
     def latest_pointing(self) -> tuple[float, float, float] | None:
+        """The last measured (tilt rad, azimuth rad, plunge m), or None before the first."""
         with self._lock:
             return tuple(self.pointing_log[-1][1:]) if self.pointing_log else None
 
     def latest_joints(self) -> list[float] | None:
+        """The last measured base angles (rad), or None before the first joint state."""
         with self._lock:
             return list(self.joint_log[-1][1]) if self.joint_log else None
 
@@ -185,6 +189,7 @@ class ScenarioClient(Node):
         return time.monotonic()
 
     def command_direction(self, vector: Sequence[float], frame_id: str = "canfield_base") -> float:
+        """Publish a pointing direction (x, y, z in ``frame_id``); returns when it was sent (monotonic s)."""
         message = Vector3Stamped()
         message.header.frame_id = frame_id
         message.header.stamp = self.get_clock().now().to_msg()
@@ -219,6 +224,7 @@ class ScenarioClient(Node):
             self._status_mark = len(self.statuses)
 
     def wait_for(self, predicate: Callable[[], bool], timeout: float, what: str) -> None:
+        """Wait until ``predicate()`` holds; raise naming ``what`` after ``timeout`` s."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if predicate():
@@ -310,6 +316,7 @@ class ScenarioReport:
     duration_s: float = 0.0
 
     def as_dict(self) -> dict[str, Any]:
+        """The figures as JSON-ready values, under the keys of ``--report``."""
         return {
             "stuck_motor": self.stuck_motor,
             "stuck_angle": self.stuck_angle,

@@ -357,6 +357,7 @@ class TrackingActReport:
     runs: dict
 
     def as_dict(self) -> dict:
+        """The figures as JSON-ready values, the report's ``tracking`` keys."""
         return {"pass_duration_s": self.pass_duration, "rate_rad_s": self.rate,
                 "normal": self.normal, "degraded": self.degraded}
 

@@ -1,4 +1,4 @@
-"""The seed paper's question: what can the joint reach when one motor is stuck?
+"""The seed paper's question, what the joint can reach when one motor is stuck.
 
 Computes the reduced workspace for a motor stuck at a list of angles (the paper's 80, 100,
 120, 140 and 160 degrees by default), writes PNG figures and returns the figures as data.

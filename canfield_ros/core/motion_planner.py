@@ -679,7 +679,8 @@ class MotionPlanner:
             poses = pointing_from_base_angles(settings.geometry, q)
         if not np.all(np.isfinite(poses)):
             k = pick(~np.all(np.isfinite(poses), axis=-1))
-            return (k, f"motion passes base angles {_fmt(q[k])} rad where no pose exists (collinear midpoints or vertical plane)"), nan, nan
+            return (k, f"motion passes base angles {_fmt(q[k])} rad where no pose exists "
+                       "(collinear midpoints or vertical plane)"), nan, nan
         plunge = poses[:, 2]
         tol = _ROUND_OFF * settings.geometry.l
         bad = (plunge < settings.limits.plunge_lower - tol) | (plunge > settings.limits.plunge_upper + tol)
@@ -689,7 +690,8 @@ class MotionPlanner:
         steep = poses[:, 0] > settings.max_tilt + 1e-9
         if np.any(steep):
             k = pick(steep)
-            return (k, f"motion reaches tilt {float(poses[k, 0]):.4f} rad above max_tilt {settings.max_tilt:.4f} rad"), nan, nan
+            return (k, f"motion reaches tilt {float(poses[k, 0]):.4f} rad "
+                       f"above max_tilt {settings.max_tilt:.4f} rad"), nan, nan
         margin, cond = singularity_measures_unchecked(settings.geometry, q, poses)
         floor = np.full(q.shape[0], settings.min_reach_margin)
         ceiling = np.full(q.shape[0], settings.max_condition_number)
@@ -769,7 +771,8 @@ class MotionPlanner:
         smallest = singular_values[:, -1]
         if not smallest.min() > 0.0:
             return None
-        return self._clear_of_singularities(row_margin, (singular_values[:, 0] / smallest).tolist(), from_start, strict_last)
+        return self._clear_of_singularities(row_margin, (singular_values[:, 0] / smallest).tolist(),
+                                            from_start, strict_last)
 
     def _clear_of_singularities(
         self, row_margin: list[float], row_cond: list[float], from_start: bool, strict_last: bool
@@ -847,7 +850,8 @@ class MotionPlanner:
         outside = (target < limits.lower) | (target > limits.upper)
         if np.any(outside):
             arm = int(np.flatnonzero(outside)[0]) + 1
-            raise CommandRejected(f"{what} {_fmt(target)} rad rejected: " + self._limit_text(arm, float(target[arm - 1])))
+            raise CommandRejected(f"{what} {_fmt(target)} rad rejected: "
+                                  + self._limit_text(arm, float(target[arm - 1])))
 
     def _limit_text(self, arm: int, angle: float) -> str:
         limits = self._settings.limits
@@ -968,7 +972,8 @@ class MotionPlanner:
                 where = (
                     f"pointing {_fmt(grid_poses[k])} unreachable on the operating branch"
                     if k == samples - 1
-                    else f"the great circle leaves the workspace at {100.0 * grid_s[k]:.0f}% (pointing {_fmt(grid_poses[k])})"
+                    else f"the great circle leaves the workspace at {100.0 * grid_s[k]:.0f}% "
+                    f"(pointing {_fmt(grid_poses[k])})"
                 )
                 raise CommandRejected(f"{where}: " + self._failure_text(ik.failure[k], unlimited))
 
@@ -998,12 +1003,14 @@ class MotionPlanner:
 
             def solve(s: NDArray[np.float64]) -> NDArray[np.float64]:
                 t, a = tilt_azimuth_from_direction(slerp(start_direction, direction, s))
-                return pointing_with_stuck_motor(settings.geometry, settings.limits, motor, stuck_angle, t, a).base_angles
+                return pointing_with_stuck_motor(settings.geometry, settings.limits, motor, stuck_angle,
+                                                 t, a).base_angles
 
         self._require_operating_branch(start, grid_q[0])
         # The path starts at the current base angles exactly, not at their IK image.
         grid_q[0] = start
-        reason, margin, cond = self._inspect(grid_q, grid_poses, True, lambda: f"target pointing {_fmt(grid_poses[-1])}")
+        reason, margin, cond = self._inspect(grid_q, grid_poses, True,
+                                             lambda: f"target pointing {_fmt(grid_poses[-1])}")
         if reason is not None:
             raise CommandRejected(reason)
         return JointPath(grid_s, grid_q, grid_poses[-1].copy(), angle, False, solve, margin, cond)
@@ -1022,7 +1029,8 @@ class MotionPlanner:
             max_tilt=settings.max_tilt - _PROJECTION_CLEARANCE,
         )
         if nearest is None:
-            raise CommandRejected(f"degraded mode: with motor {motor} stuck at {angle:.4f} rad no direction is reachable")
+            raise CommandRejected(f"degraded mode: with motor {motor} stuck at {angle:.4f} rad "
+                                  "no direction is reachable")
         executed, error = np.asarray(nearest[0], dtype=float), float(nearest[1])
         tilt = math.acos(max(-1.0, min(1.0, float(executed[2]))))
         if tilt > settings.max_tilt:

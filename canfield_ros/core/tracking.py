@@ -676,7 +676,8 @@ class Tracker:
         outside = (positions < limits.lower - 1e-9) | (positions > limits.upper + 1e-9)
         fk = forward_kinematics(settings.geometry, positions)
         margin, _ = singularity_measures(settings.geometry, positions)
-        bad = outside.any(axis=-1) | ~np.asarray(fk.valid) | ~(np.nanmin(margin, axis=-1) >= 0.5 * settings.min_reach_margin)
+        near_singular = ~(np.nanmin(margin, axis=-1) >= 0.5 * settings.min_reach_margin)
+        bad = outside.any(axis=-1) | ~np.asarray(fk.valid) | near_singular
         if np.any(bad):
             k = int(np.flatnonzero(bad)[0])
             raise CommandRejected(

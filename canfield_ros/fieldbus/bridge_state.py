@@ -300,6 +300,7 @@ class Throttle:
         self._lock = threading.Lock()
 
     def __call__(self, key: str) -> bool:
+        """Whether a message under ``key`` may go out now (then its period restarts)."""
         now = time.monotonic()
         with self._lock:
             if now - self._last.get(key, -math.inf) < self._period:
@@ -369,16 +370,19 @@ class DriveState:
 
     @property
     def units(self) -> cp.MotorUnits:
+        """The drive's conversion between counts and radians."""
         return self.config.units
 
     @property
     def measured(self) -> float:
+        """Position actual as a base angle (rad); NaN before the first TPDO."""
         if self.position_counts is None:
             return math.nan
         return angle_from_counts(self.units, self.position_counts)
 
     @property
     def running(self) -> bool:
+        """Whether the drive follows the setpoint stream (enabled, reached, not homing)."""
         # Homing: the drive moves by itself; its setpoint follows the measured position.
         return (self.wanted and self.reached and not self.homing
                 and self.cia402_state is cp.Cia402State.OPERATION_ENABLED)
@@ -392,6 +396,8 @@ def latency_start(received_at: float | None, now: float) -> float:
 
 @dataclass
 class PendingRequest:
+    """A state-change request (enable, disable, recover, ...) until the SYNC thread has done it."""
+
     kind: str
     deadline: float
     done: threading.Event = field(default_factory=threading.Event)
@@ -401,6 +407,7 @@ class PendingRequest:
     notes: list[str] = field(default_factory=list)
 
     def finish(self, success: bool, message: str) -> None:
+        """Record the outcome (the first one only) and wake the caller."""
         if self.outcome is None:
             self.outcome = RequestOutcome(success, message)
             self.done.set()

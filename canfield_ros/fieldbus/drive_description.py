@@ -239,14 +239,17 @@ class PdoMapping:
 
     @property
     def name(self) -> str:
+        """``'RPDO1'``, ``'TPDO2'``, ..."""
         return f'{self.direction.upper()}{self.number}'
 
     @property
     def communication_index(self) -> int:
+        """Index of the PDO's communication parameters (0x1400.. or 0x1800..)."""
         return (_RPDO_COMM if self.direction == 'rpdo' else _TPDO_COMM) + self.number - 1
 
     @property
     def mapping_index(self) -> int:
+        """Index of the PDO's mapping parameters (0x1600.. or 0x1A00..)."""
         return (_RPDO_MAP if self.direction == 'rpdo' else _TPDO_MAP) + self.number - 1
 
     def cob_id(self, node_id: int) -> int:
@@ -261,6 +264,7 @@ class PdoMapping:
 
     @property
     def addresses(self) -> tuple[ObjectAddress, ...]:
+        """The mapped objects' addresses, in frame order."""
         return tuple(e.address for e in self.entries)
 
     def encode(self, values: Sequence[int]) -> bytes:
@@ -442,6 +446,7 @@ class SdoWrite:
     read_back: bool = True
 
     def data(self) -> bytes:
+        """The value as the download's little-endian data bytes."""
         return self.value.to_bytes(self.size, 'little', signed=self.signed)
 
 
@@ -457,6 +462,7 @@ class SdoRead:
     mask: int | None = None
 
     def value(self, data: bytes) -> int:
+        """The uploaded ``data`` as an integer (little-endian, ``signed``)."""
         return int.from_bytes(data[:self.size], 'little', signed=self.signed)
 
 
@@ -698,6 +704,7 @@ class HomingSettings:
 
     @property
     def needed(self) -> bool:
+        """Whether the drive homes at all (method 0: no homing)."""
         return self.method != 0
 
 

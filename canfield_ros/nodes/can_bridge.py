@@ -1,4 +1,4 @@
-"""ROS node ``can_bridge``: streams base-angle setpoints to the three CiA 402 drives.
+r"""ROS node ``can_bridge``: streams base-angle setpoints to the three CiA 402 drives.
 
 A thin adapter between ROS messages and :class:`~canfield_ros.fieldbus.bridge_master.BridgeMaster`,
 which does all CAN I/O in its own threads. Joint names are ``theta1``, ``theta2``,
@@ -97,10 +97,10 @@ Examples
 --------
 ::
 
-    ros2 run canfield_ros can_bridge --ros-args --params-file config/can_bridge.yaml \\
+    ros2 run canfield_ros can_bridge --ros-args --params-file config/can_bridge.yaml \
         --params-file config/drives.yaml --params-file config/geometry.yaml
     ros2 service call /canfield/can_bridge/enable std_srvs/srv/Trigger
-    ros2 topic pub --once /canfield/joint_command sensor_msgs/msg/JointState \\
+    ros2 topic pub --once /canfield/joint_command sensor_msgs/msg/JointState \
         "{name: [theta1, theta2, theta3], position: [1.6, 1.6, 1.6]}"
     ros2 topic echo /diagnostics
 """

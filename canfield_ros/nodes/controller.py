@@ -327,9 +327,11 @@ def settings_from_parameters(values: dict[str, Any]) -> PlannerSettings:
         raise ValueError("base_frame_id must be non-empty")
     home = np.asarray(values["home_pointing"], dtype=float)
     if home.shape != (3,) or not np.all(np.isfinite(home)):
-        raise ValueError(f"home_pointing must be 3 finite numbers [tilt, azimuth, plunge], got {show(values['home_pointing'])}")
+        raise ValueError("home_pointing must be 3 finite numbers [tilt, azimuth, plunge], "
+                         f"got {show(values['home_pointing'])}")
     if not 0.0 <= home[0] <= settings.max_tilt:
-        raise ValueError(f"home_pointing tilt {show(float(home[0]))} rad must lie in [0, max_tilt={show(settings.max_tilt)}]")
+        raise ValueError(f"home_pointing tilt {show(float(home[0]))} rad must lie in "
+                         f"[0, max_tilt={show(settings.max_tilt)}]")
     ik = base_angles_from_pointing(settings.geometry, home, limits=settings.limits)
     if not bool(ik.reachable):
         raise ValueError(f"home_pointing {show(home.tolist())} is unreachable: {ik.reason()}")
@@ -661,7 +663,8 @@ class ControllerNode(Node):
                          "(header.stamp + the last time_from_start + track_extrapolation is in the past)")
             return
         if track.start_time + float(track.times[0]) > now + _LONGEST_TRACK_WAIT:
-            self._reject("track", summary, f"the trajectory starts {track.start_time + float(track.times[0]) - now:.1f} s "
+            starts_in = track.start_time + float(track.times[0]) - now
+            self._reject("track", summary, f"the trajectory starts {starts_in:.1f} s "
                          f"from now, more than {_LONGEST_TRACK_WAIT:g} s")
             return
         self._start_tracking("track", summary, track, received_time_ns(info))
@@ -1013,7 +1016,8 @@ class ControllerNode(Node):
             response.success, response.message = False, "cannot stop: the measured position is unknown"
         else:
             response.success = True
-            response.message = f"stopping within {plan.trajectory.duration:.3f} s at {_fmt(plan.target_base_angles)} rad"
+            response.message = (f"stopping within {plan.trajectory.duration:.3f} s "
+                                f"at {_fmt(plan.target_base_angles)} rad")
         self._last_status = {"last_command": "stop", "result": "accepted" if response.success else "rejected",
                              "reason": "" if response.success else response.message}
         self._publish_status(DiagnosticStatus.OK if response.success else DiagnosticStatus.WARN, response.message)

@@ -1,4 +1,4 @@
-"""ROS node ``fault_monitor``: detects a stalled motor and republishes the reduced workspace.
+r"""ROS node ``fault_monitor``: detects a stalled motor and republishes the reduced workspace.
 
 A thin adapter between ROS messages and :class:`~canfield_ros.core.stall_detector.StallDetector`
 (the detection logic) and :func:`~canfield_ros.core.workspace.reduced_workspace` (what is still
@@ -58,7 +58,7 @@ Examples
 --------
 ::
 
-    ros2 run canfield_ros fault_monitor --ros-args --params-file config/fault_monitor.yaml \\
+    ros2 run canfield_ros fault_monitor --ros-args --params-file config/fault_monitor.yaml \
         --params-file config/geometry.yaml
     ros2 topic echo /canfield/fault --qos-durability transient_local
     ros2 service call /canfield/clear_fault std_srvs/srv/Trigger

@@ -371,7 +371,8 @@ def _points(rows: NDArray[np.float64]) -> list[Point]:
     return [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in rows]
 
 
-def _marker(marker_type: int, marker_id: int, frame_id: str, stamp: Time, scale: float, color: tuple[float, ...]) -> Marker:
+def _marker(marker_type: int, marker_id: int, frame_id: str, stamp: Time, scale: float,
+            color: tuple[float, ...]) -> Marker:
     marker = Marker()
     marker.header.frame_id = frame_id
     marker.header.stamp = stamp
@@ -428,7 +429,8 @@ def mechanism_markers(
     distal = _marker(Marker.LINE_STRIP, 1, frame_id, stamp, width, (0.2, 0.6, 1.0, 1.0))
     distal.points = _points(np.vstack([d, d[:1]]))
     links = _marker(Marker.LINE_LIST, 2, frame_id, stamp, 0.6 * width, (1.0, 0.6, 0.1, 1.0))
-    links.points = _points(np.vstack([np.stack([b, m], axis=1).reshape(-1, 3), np.stack([m, d], axis=1).reshape(-1, 3)]))
+    links.points = _points(np.vstack([np.stack([b, m], axis=1).reshape(-1, 3),
+                                      np.stack([m, d], axis=1).reshape(-1, 3)]))
     joints = _marker(Marker.SPHERE_LIST, 3, frame_id, stamp, 2.0 * width, (0.9, 0.9, 0.9, 1.0))
     joints.points = _points(np.vstack([b, m, d]))
     arrow = _marker(Marker.ARROW, 4, frame_id, stamp, width, (0.1, 0.9, 0.2, 1.0))

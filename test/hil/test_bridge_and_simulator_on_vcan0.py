@@ -1,4 +1,4 @@
-"""HIL scenario: ``drive_sim`` and ``can_bridge`` as separate processes on SocketCAN vcan0.
+r"""HIL scenario: ``drive_sim`` and ``can_bridge`` as separate processes on SocketCAN vcan0.
 
 Both executables run as a user starts them on a robot (``python -m canfield_ros.nodes.<node>
 --ros-args --params-file config/... -p can_interface:=socketcan -p can_channel:=vcan0``,
@@ -14,7 +14,7 @@ them only through ROS (rclpy in this process) and reads the bus only through the
    it into (``fault.blockage_angle``/``fault.blockage`` via
    ``/canfield/drive_sim/set_parameters``): motor 2 stops there, ``/diagnostics`` says
    ERROR for ``canfield/can_bridge: motor2``, the drive sends EMCY 0x7121; cleared and
-   ``recover``\\ ed, all three are OK again and move;
+   ``recover``\ ed, all three are OK again and move;
 3. a *silent* obstacle for motor 3 at 2.3 rad: no EMCY, but the bridge's following error
    check turns ``motor3`` ERROR;
 4. SIGINT to both processes: the bridge halts, then disables, and both exit with 0;
