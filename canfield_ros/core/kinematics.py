@@ -636,7 +636,7 @@ def arm_sine(
 
 
 def _roots(
-    delta: NDArray[np.float64], sine: NDArray[np.float64], branch: NDArray[np.int64]
+    delta: NDArray[np.float64], sine: NDArray[np.float64], branch: NDArray[np.int64] | np.int64
 ) -> NDArray[np.float64]:
     """Base angle on a branch: knee-out ``pi + delta - asin s``, knee-in ``delta + asin s``.
 
@@ -916,7 +916,9 @@ def _inverse_scalar(
     reachable = not any(failures)
     return InverseKinematics(
         base_angles=np.array(angles) if reachable else np.full(ARM_COUNT, np.nan),
-        reachable=np.bool_(reachable),
+        # A numpy bool scalar, as the vectorised solver's shape () result is; numpy's stubs
+        # do not count a scalar as an NDArray of shape ().
+        reachable=np.bool_(reachable),  # type: ignore[arg-type]
         failure=np.array(failures, dtype=np.int64),
         reach_margin=np.array(margins),
         branches=np.array(branches, dtype=np.int64),

@@ -121,21 +121,22 @@ class TrapezoidTimeLaw:
         decel_start = ramp + self.cruise
         half_a = 0.5 * a
         cruise_base = 0.5 * a * ramp**2
-        s, rate, accel = [], [], []
+        rows: list[tuple[float, float, float]] = []  # (s, ds/dt, d2s/dt2) at each time
         for time in t.tolist():
             tau = time - delay
             if tau < 0.0:  # t < delay exactly: the difference keeps the sign
-                s.append(0.0), rate.append(0.0), accel.append(0.0)
+                rows.append((0.0, 0.0, 0.0))
             elif tau >= duration:
-                s.append(1.0), rate.append(0.0), accel.append(0.0)
+                rows.append((1.0, 0.0, 0.0))
             elif tau < ramp:
-                s.append(half_a * (tau * tau)), rate.append(a * tau), accel.append(a)
+                rows.append((half_a * (tau * tau), a * tau, a))
             elif tau > decel_start:
                 back = duration - tau
-                s.append(1.0 - half_a * (back * back)), rate.append(a * back), accel.append(-a)
+                rows.append((1.0 - half_a * (back * back), a * back, -a))
             else:
-                s.append(cruise_base + v * (tau - ramp)), rate.append(v), accel.append(0.0)
-        return np.array(s), np.array(rate), np.array(accel)
+                rows.append((cruise_base + v * (tau - ramp), v, 0.0))
+        s, rate, accel = np.array(rows, dtype=float).reshape(-1, 3).T.copy()
+        return s, rate, accel
 
 
 @dataclass(frozen=True)

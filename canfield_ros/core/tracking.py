@@ -555,7 +555,7 @@ class Tracker:
         stop = min(t_to, self.end_time)
         last = max(first + 1, math.ceil((stop - self._grid_start) / period - 1e-9))
         indices = np.arange(first, last + 1)
-        times = self._grid_start + indices * period
+        times = self._grid_start + indices.astype(np.float64) * period
         samples = self._samples(indices)
         positions, velocities = self._blended(times, samples)
         velocities = self._clipped(velocities)
