@@ -120,7 +120,7 @@ def test_sync_schedule_keeps_its_rate_and_counts_missed_cycles():
     try:
         time.sleep(1.0)
         # Block the SYNC thread for 55 ms: several cycles are skipped, not sent in a burst.
-        with master._lock:
+        with master.stalled():
             time.sleep(0.055)
         time.sleep(0.5)
     finally:
@@ -258,7 +258,7 @@ def test_after_a_sync_stall_the_stream_restarts_at_rest_and_no_drive_faults(mast
     master.submit_target([2.9, 1.1, 2.9])
     md.wait(lambda: abs(master.drive_snapshots()[0].setpoint_velocity) > 1.9, 2.0,
             'full speed')
-    with master._lock:          # the SYNC thread stops here; the drives run on
+    with master.stalled():      # the SYNC thread stops here; the drives run on
         time.sleep(0.3)
         cycle = master.bus_snapshot().sync_cycles
     speeds = []

@@ -141,7 +141,7 @@ def system(ros_context, ros_executor, spin_until):
                 and probe.count_subscribers(f"{NAMESPACE}/command/tpp") > 0
                 and probe.count_subscribers(f"{NAMESPACE}/command/base_angles") > 0
                 and probe.count_publishers(f"{NAMESPACE}/joint_trajectory") > 0
-                and controller._measured is not None and len(probe.statuses) > 0)
+                and controller.measured_position is not None and len(probe.statuses) > 0)
 
     assert spin(connected, 10.0)
 

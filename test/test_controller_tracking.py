@@ -80,7 +80,7 @@ def s(ros_context, ros_executor, spin_until):
                        and controller.mode == "disabled" and len(probe.statuses) > 0
                        and len(bridge.received) == 0 and controller.enabled is False
                        and probe.count_publishers(f"{NAMESPACE}/state/tracking") > 0, 10.0)
-    assert system.spin(lambda: controller._measured is not None, 5.0)  # noqa: SLF001 - readiness only
+    assert system.spin(lambda: controller.measured_position is not None, 5.0)
     assert system.call("enable").success
     return system
 

@@ -39,12 +39,13 @@ Positions are θ_i of ``docs/kinematics-conventions.md`` in radians; time is
 from __future__ import annotations
 
 import collections
+import contextlib
 import logging
 import math
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 import can
@@ -355,6 +356,17 @@ class BridgeMaster(BootAndHoming, RequestSequencing, CyclicExchange):
         """Wait (at most ``timeout`` s) until no drive with fresh PDOs reports a velocity;
         True if they all stand still (e.g. after :meth:`halt`)."""
         return self._wait_still(timeout)
+
+    @contextlib.contextmanager
+    def stalled(self) -> Iterator[None]:
+        """Hold the master's cycle lock for the ``with`` block: the SYNC thread stops at its
+        next cycle, as in a process that is not scheduled, while the drives run on.
+
+        For reproducing a stalled bridge deterministically (tests, benchmarks); nothing in
+        the package uses it.
+        """
+        with self._lock:
+            yield
 
     @property
     def running(self) -> bool:

@@ -423,6 +423,13 @@ class ControllerNode(Node):
         return self._planner
 
     @property
+    def measured_position(self) -> NDArray[np.float64] | None:
+        """The latest measured base angles from ``joint_states`` (rad, a copy), or None
+        before the first one."""
+        measured = self._measured
+        return None if measured is None else measured.position.copy()
+
+    @property
     def enabled(self) -> bool:
         """Whether commands are accepted."""
         return self._enabled
