@@ -47,6 +47,7 @@ from typing import Callable, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from canfield_ros.core.validation import show
 from canfield_ros.core import validation
 from canfield_ros.core.kinematics import (
     ARM_COUNT,
@@ -140,11 +141,11 @@ def _vector(name: str, value: ArrayLike, length: int = ARM_COUNT) -> NDArray[np.
     try:
         array = np.asarray(value, dtype=float).reshape(-1)
     except (TypeError, ValueError) as error:
-        raise ValueError(f"{name} must be {length} numbers, got {value!r}") from error
+        raise ValueError(f"{name} must be {length} numbers, got {show(value)}") from error
     if array.shape != (length,):
-        raise ValueError(f"{name} must hold {length} numbers, got {array.size}: {value!r}")
+        raise ValueError(f"{name} must hold {length} numbers, got {array.size}: {show(value)}")
     if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} must be finite, got {array.tolist()!r}")
+        raise ValueError(f"{name} must be finite, got {show(array)}")
     return array
 
 
@@ -199,42 +200,42 @@ class PlannerSettings:
 
     def __post_init__(self) -> None:
         if not isinstance(self.geometry, Geometry):
-            raise ValueError(f"geometry must be a Geometry, got {self.geometry!r}")
+            raise ValueError(f"geometry must be a Geometry, got {type(self.geometry).__name__}")
         if not isinstance(self.limits, Limits):
-            raise ValueError(f"limits must be Limits, got {self.limits!r}")
+            raise ValueError(f"limits must be Limits, got {type(self.limits).__name__}")
         self.limits.check_geometry(self.geometry)
         for name, high, unit in (("max_velocity", MAX_JOINT_VELOCITY, "rad/s"),
                                  ("max_acceleration", MAX_JOINT_ACCELERATION, "rad/s^2")):
             vector = _vector(name, getattr(self, name))
             if np.any(vector <= 0.0) or np.any(vector > high):
                 raise ValueError(f"{name} must lie in (0, {high:g}] {unit} for every motor, "
-                                 f"got {vector.tolist()!r}")
+                                 f"got {show(vector)}")
             vector.setflags(write=False)
             object.__setattr__(self, name, vector)
         object.__setattr__(self, "max_slew_rate", _positive("max_slew_rate", self.max_slew_rate))
         max_tilt = float(self.max_tilt)
         if not 0.0 < max_tilt < math.pi:
-            raise ValueError(f"max_tilt must lie in (0, pi) rad, got {self.max_tilt!r}")
+            raise ValueError(f"max_tilt must lie in (0, pi) rad, got {show(self.max_tilt)}")
         object.__setattr__(self, "max_tilt", max_tilt)
         margin = float(self.min_reach_margin)
         if not 0.0 <= margin < 0.5 * math.pi:
-            raise ValueError(f"min_reach_margin must lie in [0, pi/2) rad, got {self.min_reach_margin!r}")
+            raise ValueError(f"min_reach_margin must lie in [0, pi/2) rad, got {show(self.min_reach_margin)}")
         object.__setattr__(self, "min_reach_margin", margin)
         cond = float(self.max_condition_number)
         if not (math.isfinite(cond) and cond >= 1.0):
-            raise ValueError(f"max_condition_number must be finite and >= 1, got {self.max_condition_number!r}")
+            raise ValueError(f"max_condition_number must be finite and >= 1, got {show(self.max_condition_number)}")
         object.__setattr__(self, "max_condition_number", cond)
         arm = self.reference_arm
         if isinstance(arm, bool) or not isinstance(arm, (int, np.integer)) or not 1 <= int(arm) <= 3:
-            raise ValueError(f"reference_arm must be 1, 2 or 3, got {arm!r}")
+            raise ValueError(f"reference_arm must be 1, 2 or 3, got {show(arm)}")
         object.__setattr__(self, "reference_arm", int(arm))
         period = float(self.point_period)
         if not 0.001 <= period <= 0.5:
-            raise ValueError(f"point_period must lie in [0.001, 0.5] s, got {self.point_period!r}")
+            raise ValueError(f"point_period must lie in [0.001, 0.5] s, got {show(self.point_period)}")
         object.__setattr__(self, "point_period", period)
         tolerance = float(self.stuck_angle_tolerance)
         if not (math.isfinite(tolerance) and tolerance >= 0.0):
-            raise ValueError(f"stuck_angle_tolerance must be finite and >= 0, got {self.stuck_angle_tolerance!r}")
+            raise ValueError(f"stuck_angle_tolerance must be finite and >= 0, got {show(self.stuck_angle_tolerance)}")
         object.__setattr__(self, "stuck_angle_tolerance", tolerance)
         duration = self.longest_motion
         points = math.ceil(duration / period) + 1
@@ -424,7 +425,7 @@ class MotionPlanner:
 
     def __init__(self, settings: PlannerSettings) -> None:
         if not isinstance(settings, PlannerSettings):
-            raise ValueError(f"settings must be PlannerSettings, got {settings!r}")
+            raise ValueError(f"settings must be PlannerSettings, got {type(settings).__name__}")
         self._settings = settings
         self._stuck: dict[int, float] = {}
         self._bounds_cache: tuple[PlannerSettings, _Bounds] | None = None
@@ -438,7 +439,7 @@ class MotionPlanner:
     @settings.setter
     def settings(self, settings: PlannerSettings) -> None:
         if not isinstance(settings, PlannerSettings):
-            raise ValueError(f"settings must be PlannerSettings, got {settings!r}")
+            raise ValueError(f"settings must be PlannerSettings, got {type(settings).__name__}")
         self._settings = settings
 
     @property
@@ -462,10 +463,10 @@ class MotionPlanner:
             Bad motor number or non-finite angle.
         """
         if isinstance(motor, bool) or not isinstance(motor, (int, np.integer)) or not 1 <= int(motor) <= 3:
-            raise ValueError(f"motor must be 1, 2 or 3, got {motor!r}")
+            raise ValueError(f"motor must be 1, 2 or 3, got {show(motor)}")
         angle = float(angle)
         if not math.isfinite(angle):
-            raise ValueError(f"stuck angle must be finite, got {angle!r}")
+            raise ValueError(f"stuck angle must be finite, got {show(angle)}")
         self._stuck[int(motor)] = angle
 
     def clear_stuck_motor(self, motor: int | None = None) -> None:
