@@ -280,7 +280,7 @@ def run_boot(plan: BootPlan, sdo: SdoChannel, *, send_nmt: Callable[[cp.NmtComma
             raise BootError(f'node {node}: NMT start could not be sent (bus down?)')
     except BootError as error:
         return result(False, str(error))
-    done = result(True, '')
-    return BootResult(True, f'configured over SDO ({done.transfers} transfers in '
-                      f'{done.duration * 1e3:.0f} ms) and started', done.transfers,
-                      done.duration)
+    booted = result(True, '')
+    return BootResult(True, f'configured over SDO ({booted.transfers} transfers in '
+                      f'{booted.duration * 1e3:.0f} ms) and started', booted.transfers,
+                      booted.duration)

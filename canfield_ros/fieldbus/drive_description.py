@@ -18,13 +18,13 @@ Objects are named ``0xIIII:SS`` (index, sub-index) in every message.
 """
 from __future__ import annotations
 
-import io
 import math
 import re
 import struct
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TextIO
 
 import canopen
 from canopen import objectdictionary as cod
@@ -152,7 +152,7 @@ def variable(od: cod.ObjectDictionary, index: int, subindex: int = 0) -> cod.ODV
 
 
 def _bits(var: cod.ODVariable) -> int:
-    fmt = cod.ODVariable.STRUCT_TYPES.get(var.data_type)
+    fmt = None if var.data_type is None else cod.ODVariable.STRUCT_TYPES.get(var.data_type)
     if fmt is None:
         raise DeviceFileError(f'object {format_address(var.index, var.subindex)} has data '
                               f'type 0x{var.data_type or 0:04X}, which is not a number the '
@@ -822,13 +822,16 @@ def _var(name: str, index: int, subindex: int, data_type: int, access: str,
     var = cod.ODVariable(name, index, subindex)
     var.data_type = data_type
     var.access_type = access
-    var.default = default
+    # canopen annotates default as int, but a string variable's default is a str; its EDS
+    # import sets default_raw (the text of DefaultValue) without declaring it, and its
+    # export writes it when present.
+    var.default = default  # type: ignore[assignment]
     if relative and isinstance(default, int):
-        var.default_raw = f'$NODEID+0x{default:X}'
+        var.default_raw = f'$NODEID+0x{default:X}'  # type: ignore[attr-defined]
         var.relative = True
     elif isinstance(default, int) and default < 0:
         # canopen's EDS export writes integers as 0x%X, which a negative cannot be.
-        var.default_raw = str(default)
+        var.default_raw = str(default)  # type: ignore[attr-defined]
     var.pdo_mappable = mappable
     var.min, var.max = low, high
     return var
@@ -864,8 +867,9 @@ def simulated_drive_object_dictionary(node_id: int | None = None) -> cod.ObjectD
     info.granularity = 8
     info.dynamic_channels_supported = False
     info.group_messaging = False
-    info.nr_of_RXPDO = 2
-    info.nr_of_TXPDO = 2
+    # PDO counts; canopen annotates these two as bool by mistake (its EDS import reads ints).
+    info.nr_of_RXPDO = 2  # type: ignore[assignment]
+    info.nr_of_TXPDO = 2  # type: ignore[assignment]
     info.LSS_supported = False
     info.allowed_baudrates = {1_000_000, 500_000, 250_000, 125_000}
 
@@ -973,7 +977,7 @@ def simulated_drive_object_dictionary(node_id: int | None = None) -> cod.ObjectD
     return od
 
 
-def write_eds(destination: str | Path | io.TextIOBase) -> None:
+def write_eds(destination: str | Path | TextIO) -> None:
     """Write the simulated drive's description as an EDS (what :data:`BUILTIN_EDS` holds)."""
     od = simulated_drive_object_dictionary()
     if isinstance(destination, (str, Path)):

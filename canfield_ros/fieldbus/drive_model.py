@@ -257,13 +257,20 @@ def _is_number(var: cod.ODVariable) -> bool:
     return var.data_type in cod.ODVariable.STRUCT_TYPES
 
 
+def _number_format(var: cod.ODVariable) -> struct.Struct:
+    """The struct of a numeric variable; KeyError for any other (as STRUCT_TYPES raises)."""
+    if var.data_type is None:
+        raise KeyError(var.data_type)
+    return cod.ODVariable.STRUCT_TYPES[var.data_type]
+
+
 def _size(var: cod.ODVariable) -> int:
-    return cod.ODVariable.STRUCT_TYPES[var.data_type].size
+    return _number_format(var).size
 
 
 def _encode(var: cod.ODVariable, value: Any) -> bytes:
     if _is_number(var):
-        return cod.ODVariable.STRUCT_TYPES[var.data_type].pack(value)
+        return _number_format(var).pack(value)
     return var.encode_raw(value)
 
 

@@ -104,23 +104,26 @@ class DriveSimulatorConfig:
             raise ValueError(f'initial_angles {list(self.initial_angles)} must be {count} '
                              'finite angles')
         # Per-drive tuples default to one entry per node id.
-        defaults = {'device_files': ('',) * count, 'incremental_encoder': (False,) * count,
-                    'home_switch_angles': (DEFAULT_HOME_SWITCH_ANGLE,) * count}
-        for name, default in defaults.items():
-            value = getattr(self, name)
-            value = default if value is None else tuple(value)
+        device_files = ('',) * count if self.device_files is None else tuple(self.device_files)
+        incremental = ((False,) * count if self.incremental_encoder is None
+                       else tuple(self.incremental_encoder))
+        switches = ((DEFAULT_HOME_SWITCH_ANGLE,) * count if self.home_switch_angles is None
+                    else tuple(self.home_switch_angles))
+        values: dict[str, tuple[Any, ...]] = {'device_files': device_files, 'incremental_encoder': incremental,
+                                              'home_switch_angles': switches}
+        for name, value in values.items():
             object.__setattr__(self, name, value)
             if len(value) != count:
                 raise ValueError(f'{name} {list(value)} must have {count} entries, one per '
                                  f'node id in {list(self.node_ids)}')
-        if not all(isinstance(f, str) for f in self.device_files):
-            raise ValueError(f'device_files {list(self.device_files)} must be paths (strings)')
-        if not all(isinstance(b, bool) for b in self.incremental_encoder):
-            raise ValueError(f'incremental_encoder {list(self.incremental_encoder)} must be '
+        if not all(isinstance(f, str) for f in device_files):
+            raise ValueError(f'device_files {list(device_files)} must be paths (strings)')
+        if not all(isinstance(b, bool) for b in incremental):
+            raise ValueError(f'incremental_encoder {list(incremental)} must be '
                              'booleans')
         if not all(isinstance(a, (int, float)) and not math.isinf(a)
-                   and (math.isnan(a) or abs(a) < 2000.0) for a in self.home_switch_angles):
-            raise ValueError(f'home_switch_angles {list(self.home_switch_angles)} must be '
+                   and (math.isnan(a) or abs(a) < 2000.0) for a in switches):
+            raise ValueError(f'home_switch_angles {list(switches)} must be '
                              'finite angles within ±2000 rad, or NaN')
 
     def object_dictionaries(self) -> list[cod.ObjectDictionary]:
@@ -131,11 +134,14 @@ class DriveSimulatorConfig:
         DeviceFileError
             A file does not exist or does not parse (the message names it).
         """
+        assert self.device_files is not None  # __post_init__ filled in the default
         return [dd.load_object_dictionary(path, node)
                 for path, node in zip(self.device_files, self.node_ids)]
 
     def make_drives(self, now: float) -> list[SimulatedDrive]:
         """One freshly booted :class:`SimulatedDrive` per node id (factory defaults)."""
+        # __post_init__ filled in the defaults.
+        assert self.incremental_encoder is not None and self.home_switch_angles is not None
         drives = []
         for i, (node, units, angle, od, incremental, switch) in enumerate(zip(
                 self.node_ids, self.units, self.initial_angles, self.object_dictionaries(),
@@ -467,19 +473,21 @@ class DriveSimulator:
     def _on_broadcast_frame(self, msg: can.Message) -> None:
         with self._lock:
             now = self._frame_time(msg)
+            data = bytes(msg.data)  # python-can's bytearray, as the immutable bytes drives read
             frames: list[Frame] = []
             for drive in self._drives:
-                frames.extend(drive.on_frame(msg.arbitration_id, msg.data, now))
+                frames.extend(drive.on_frame(msg.arbitration_id, data, now))
             self.send(frames)
 
     def _on_node_frame(self, msg: can.Message) -> None:
         cob_id = msg.arbitration_id
         with self._lock:
             now = self._frame_time(msg)
+            data = bytes(msg.data)  # python-can's bytearray, as the immutable bytes drives read
             frames: list[Frame] = []
             for drive in self._drives:
                 if drive.powered and drive.listens_to(cob_id):
-                    frames.extend(drive.on_frame(cob_id, msg.data, now))
+                    frames.extend(drive.on_frame(cob_id, data, now))
             self.send(frames)
 
     def _tick_loop(self) -> None:
