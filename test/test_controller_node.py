@@ -74,11 +74,12 @@ class FakeBridge(Node):
         )
 
     def tick(self) -> None:
+        now = self.get_clock().now()
         if self.trajectory is not None:
-            self.position = self.trajectory.sample(self.get_clock().now().nanoseconds * 1e-9)
+            self.position = self.trajectory.sample(now.nanoseconds * 1e-9)
         message = JointState(name=["theta1", "theta2", "theta3"], position=self.position.tolist(),
                              velocity=[0.0] * 3, effort=[0.0] * 3)
-        message.header.stamp = self.get_clock().now().to_msg()
+        message.header.stamp = now.to_msg()   # the time the position is for
         self.publisher.publish(message)
 
 

@@ -146,7 +146,9 @@ def test_a_track_is_followed_with_feed_forward_on_a_receding_horizon(s):
     assert list(state.name) == list(TRACKING_STATE_NAMES)
     values = dict(zip(state.name, state.position))
     assert values["reachable"] == 1.0 and values["within_limits"] == 1.0
-    assert values["pointing_error"] < 2e-3   # the fake bridge is 10 ms behind at most
+    # Target and measurement at the same instant (the joint_states stamp), and the fake
+    # bridge executes the trajectory exactly: only the spline's own error is left.
+    assert values["pointing_error"] < 1e-6 and values["tracking_error"] < 1e-6
     # The end: extrapolation, then holding.
     assert s.spin(lambda: any("tracking ended" in st.message for st in s.probe.statuses), 6.0)
     assert s.controller.mode == "idle"

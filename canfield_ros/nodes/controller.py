@@ -133,6 +133,7 @@ from canfield_ros.ros.ros_conversions import (
     mechanism_markers,
     pose_stamped_message,
     received_time_ns,
+    seconds_from_time,
     summarize_text,
     summarize_values,
     values_from_joint_state,
@@ -797,10 +798,13 @@ class ControllerNode(Node):
                 frame, stamp, settings.geometry.l))
 
     def _publish_tracking_state(self, fk: Any, stamp: Any) -> None:
-        """``state/tracking``: the target, the commanded and the measured pointing now."""
+        """``state/tracking``: the target, the commanded and the measured pointing, all at
+        the time the measurement was taken (the stamp of its joint_states): compared at the
+        time the message is handled, the errors would include the message's latency."""
         tracker = self._tracker
         assert tracker is not None
-        status = tracker.status_at(self._now())
+        measured_at = seconds_from_time(stamp)
+        status = tracker.status_at(measured_at if measured_at > 0.0 else self._now())
         measured = np.array([float(fk.tilt), float(fk.azimuth), float(fk.plunge)])
         measured_direction = np.asarray(fk.pointing, dtype=float).reshape(3)
         values = [*status.target.tolist(), *status.tracked.tolist(), *measured.tolist(),
