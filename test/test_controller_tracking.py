@@ -266,3 +266,32 @@ def test_a_stuck_motor_during_tracking_goes_on_with_two_motors(s):
         assert np.all(np.abs(q[:, 1] - stuck_angle) < 1e-9)
         assert np.all(v[:, 1] == 0.0)
     assert s.spin(lambda: len(s.probe.tracking) > 0, 2.0)
+
+
+def test_a_target_outside_the_workspace_or_too_fast_is_followed_and_the_status_says_so(s):
+    slew_to(s, [1.0, math.pi / 3, PLUNGE])
+    # Out past max_tilt (1.2 rad) along azimuth pi/3 and back.
+    start = now(s)
+    times = np.linspace(0.0, 4.0, 9)
+    tilt = 1.0 + 0.4 * np.sin(np.pi * times / 4.0)
+    poses = np.stack([tilt, np.full_like(tilt, math.pi / 3), np.full_like(tilt, PLUNGE)], axis=-1)
+    count = len(s.probe.statuses)
+    s.probe.send_track(start, times, poses)
+    assert answer(s, count)["result"] == "accepted"
+    assert s.spin(lambda: any("target unreachable" in st.message for st in s.probe.statuses[count:]), 4.0)
+    warned = next(st for st in s.probe.statuses[count:] if "target unreachable" in st.message)
+    assert warned.level == DiagnosticStatus.WARN
+    assert s.spin(lambda: any(dict(zip(m.name, m.position))["reachable"] == 0.0 for m in s.probe.tracking), 3.0)
+    tilts = [dict(zip(m.name, m.position))["tracked_tilt"] for m in s.probe.tracking]
+    assert max(tilts) <= 1.2
+    assert s.call("stop").success
+    # A target faster than the motors: 3 rad/s over the zenith.
+    slew_to(s, [0.5, 0.3, PLUNGE])
+    circle = GreatCircle.through(0.5, 0.3, math.pi, 3.0)
+    start = now(s) + 0.1
+    times = np.arange(0.0, 0.31, 0.05)
+    count = len(s.probe.statuses)
+    s.probe.send_track(start, times, circle.at(start).poses(start + times, PLUNGE))
+    reply = answer(s, count)
+    assert reply["result"] == "accepted"
+    assert s.spin(lambda: any("above max_velocity" in st.message for st in s.probe.statuses[count:]), 3.0)
