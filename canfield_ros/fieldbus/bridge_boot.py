@@ -14,7 +14,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 import numpy as np
@@ -27,11 +27,41 @@ from canfield_ros.core.setpoint_stream import JOINT_NAMES
 from canfield_ros.fieldbus.bridge_state import (SW_HOMING_ATTAINED, SW_HOMING_ERROR, DriveState,
                                        RequestOutcome, counts_from_angle)
 
+if TYPE_CHECKING:
+    from canfield_ros.core.setpoint_stream import SetpointStream
+    from canfield_ros.fieldbus.bus_link import BusLink
+    from canfield_ros.fieldbus.drive_description import PdoLayout
+
 __all__ = ['BootAndHoming']
 
 
 class BootAndHoming:
     """Boot and homing of the drives (a part of :class:`BridgeMaster`; uses its state)."""
+
+    if TYPE_CHECKING:
+        # Declared for the type checker only: BridgeMaster.__init__ sets these, the
+        # master or its other parts define the methods.
+        sync_period: float
+        master_node_id: int
+        master_heartbeat_timeout_ms: int
+        heartbeat_period_ms: int
+        following_error_window: float
+        following_error_timeout_ms: int
+        boot_timeout: float
+        sdo_timeout: float
+        sdo_attempts: int
+        pdo_layout: PdoLayout
+        _logger: Any
+        _lock: threading.RLock
+        _drives: list[DriveState]
+        _stream: SetpointStream
+        _halt: bool
+        _link: BusLink
+        _running: bool
+        _cycle: int
+        def _send(self, msg: can.Message) -> bool: ...
+        def _count_rx(self, msg: can.Message) -> None: ...
+        def _on_other_frame(self, msg: can.Message) -> None: ...
 
     def _boot_settings(self, d: DriveState, identity: ddesc.Identity) -> BootSettings:
         units = d.units

@@ -7,8 +7,10 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 import time
 from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import can
 import numpy as np
@@ -20,6 +22,12 @@ from canfield_ros.fieldbus.bridge_state import (CONTROLWORD, CW_HOMING_START, ST
                                        TARGET_POSITION, TPDO_FIELDS, VELOCITY_ACTUAL,
                                        VELOCITY_OFFSET, CycleSample, DriveState,
                                        angle_from_counts, counts_from_angle)
+
+if TYPE_CHECKING:
+    from canfield_ros.core.setpoint_stream import SetpointStream
+    from canfield_ros.fieldbus.bridge_state import Throttle
+    from canfield_ros.fieldbus.bridge_statistics import CycleStatistics
+    from canfield_ros.fieldbus.bus_link import BusLink
 
 __all__ = ['CyclicExchange', 'drive_controlword', 'describe_missed_syncs',
            'velocity_offset_counts']
@@ -100,10 +108,43 @@ def describe_missed_syncs(late: float, period: float, skipped: int, total: int) 
 class CyclicExchange:
     """SYNC, RPDOs and TPDOs of every cycle (a part of :class:`BridgeMaster`)."""
 
+    if TYPE_CHECKING:
+        # Declared for the type checker only: BridgeMaster.__init__ sets these, the
+        # master or its other parts define the methods.
+        sync_period: float
+        master_node_id: int
+        master_heartbeat_period: float
+        setpoint_lead: float
+        streams_velocity_offset: bool
+        sync_priority: int
+        _logger: Any
+        _lock: threading.RLock
+        _drives: list[DriveState]
+        _stream: SetpointStream
+        _halt: bool
+        _throttle: Throttle
+        _link: BusLink
+        _running: bool
+        _cycle: int
+        _statistics: CycleStatistics
+        _enable_timeout: float
+        _cycle_condition: threading.Condition
+        _pending_command_time: float | None
+        _last_sample: CycleSample | None
+        _worst_lateness: float
+        _next_heartbeat: float
+        _resume_after_gap: bool
+        _sync_scheduling: str
+        def _send(self, msg: can.Message) -> bool: ...
+        def _count_rx(self, msg: can.Message) -> None: ...
+        def _bad_frame(self, kind: str, msg: can.Message, detail: str) -> None: ...
+        def _try_open_bus(self) -> bool: ...
+        def _process_requests(self, now: float) -> None: ...
+
     def _make_tpdo_handler(self, d: DriveState, mapping: PdoMapping
                            ) -> Callable[[can.Message], None]:
-        fields = [(TPDO_FIELDS.get(entry.address), i) for i, entry in enumerate(mapping.entries)]
-        fields = [(name, i) for name, i in fields if name is not None]
+        mapped = [(TPDO_FIELDS.get(entry.address), i) for i, entry in enumerate(mapping.entries)]
+        fields = [(name, i) for name, i in mapped if name is not None]
         status_at = next((i for name, i in fields if name == 'statusword'), None)
         has_position = any(name == 'position_counts' for name, _ in fields)
         estimate_velocity = has_position and all(

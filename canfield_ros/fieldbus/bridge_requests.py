@@ -6,20 +6,43 @@ requests one at a time, in order, so a halt reaches every drive in the same cycl
 """
 from __future__ import annotations
 
+import collections
 import math
 import threading
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from canfield_ros.fieldbus import canopen_protocol as cp
 from canfield_ros.fieldbus.bridge_state import DriveState, PendingRequest, RequestOutcome
 
+if TYPE_CHECKING:
+    from canfield_ros.core.setpoint_stream import SetpointStream
+
 __all__ = ['RequestSequencing']
 
 
 class RequestSequencing:
     """State-change requests (a part of :class:`BridgeMaster`; uses its state)."""
+
+    if TYPE_CHECKING:
+        # Declared for the type checker only: BridgeMaster.__init__ sets these, the
+        # master or its other parts define the methods.
+        following_error_fault: float
+        _lock: threading.RLock
+        _drives: list[DriveState]
+        _stream: SetpointStream
+        _requests: collections.deque[PendingRequest]
+        _running: bool
+        _cycle: int
+        @property
+        def running(self) -> bool:
+            """True between the master's start and stop."""
+        def _boot_refusal(self, kind: str) -> str: ...
+        def _boots_settling(self) -> bool: ...
+        def _nmt_start(self, d: DriveState, now: float) -> None: ...
+        def _start_boot(self, d: DriveState, reason: str) -> None: ...
 
     # ------------------------------------------------------------------ state requests
     def _submit(self, kind: str, timeout: float) -> PendingRequest:

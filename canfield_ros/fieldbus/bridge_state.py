@@ -335,7 +335,7 @@ class DriveState:
     cia402_state: cp.Cia402State | None = None
     pdo_time: float = -math.inf
     position_counts: int | None = None
-    velocity_counts: int | None = None
+    velocity_counts: float | None = None   # TPDO 0x606C, or estimated from positions
     torque_per_mille: int | None = None
     last_emcy: cp.Emcy | None = None
     emcy_time: float = -math.inf

@@ -221,7 +221,7 @@ class BusLink:
                                  f'{error}')
 
     # ------------------------------------------------------------------ health
-    def check_health(self, now: float, reopen: Callable[[], None]) -> None:
+    def check_health(self, now: float, reopen: Callable[[], object]) -> None:
         """Update :attr:`state`; when LOST and the back-off is over, close and call
         ``reopen()`` (the master's open, which registers its handlers)."""
         if self.state is BusState.LOST:
