@@ -366,3 +366,17 @@ def test_a_replacement_in_degraded_mode_searches_from_the_seed():
     again = second.status_at(6.0)
     assert float(pointing_error(again.tracked_direction, status.tracked_direction)) < 1e-6
     assert second.blend_duration < 0.06
+
+
+def test_degraded_points_before_the_ones_known_are_projected_too():
+    # A measurement stamped before the tracker started asks for grid points before every
+    # projected one (it raised KeyError in the demo).
+    _, track, stuck_angle = _degraded_setup()
+    q0 = base_angles_from_pointing(GEOMETRY, [0.3, 0.0, PLUNGE]).base_angles
+    q0[1] = stuck_angle
+    tracker = Tracker(SETTINGS, track, MotionState(q0), 1.0, {2: stuck_angle})
+    tracker.window(1.0, 1.5)
+    early = tracker.status_at(0.95)
+    later = tracker.status_at(1.2)
+    assert np.all(np.isfinite(early.tracked_direction)) and np.all(np.isfinite(later.tracked_direction))
+    assert np.all(np.isfinite(tracker.state_at(0.97).position))

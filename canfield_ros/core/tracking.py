@@ -602,21 +602,34 @@ class Tracker:
             for stale in [i for i in cache if i < keep]:
                 del cache[stale]
 
+    def _project_grid_point(self, index: int) -> None:
+        """Make sure grid point ``index`` is projected (degraded mode). Forward from the
+        nearest projected point before it, each seeded by the one before; a point before
+        every projected one (a measurement stamped before the tracker started) is seeded by
+        its successor, or by the initial seed."""
+        projections = self._projections
+        if index in projections:
+            return
+        before = [i for i in projections if i < index]
+        if before:
+            first = max(before) + 1
+        else:
+            first = index
+        for i in range(first, index + 1):
+            neighbour = projections.get(i - 1) or projections.get(i + 1)
+            seed = self._initial_seed if neighbour is None else neighbour.tracked_direction
+            if seed is not None and not np.all(np.isfinite(seed)):
+                seed = None
+            projections[i] = self._solve_degraded_at(self._grid_start + i * self._period, seed)
+        self._trim(projections)
+
     def _degraded_sample(self, index: int) -> _Sample:
         """Grid point ``index`` in degraded mode: its projection and, for the rates, central
         differences with its neighbours' projections (solved in order, each seeded by the
         one before)."""
         projections = self._projections
-        if index not in projections or index + 1 not in projections:
-            known = [i for i in projections if i <= index + 1]
-            first = max(known) + 1 if known else index - 1
-            for i in range(first, index + 2):
-                previous = projections.get(i - 1)
-                seed = self._initial_seed if previous is None else previous.tracked_direction
-                if seed is not None and not np.all(np.isfinite(seed)):
-                    seed = None
-                projections[i] = self._solve_degraded_at(self._grid_start + i * self._period, seed)
-            self._trim(projections)
+        for wanted in (index, index + 1):
+            self._project_grid_point(wanted)
         here = projections[index]
         after = projections[index + 1]
         before = projections.get(index - 1)
