@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import os
 import threading
+import traceback
 from typing import Any, Mapping
 
 from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -23,6 +25,8 @@ from canfield_ros.nodes.drive_sim import DriveSimulatorNode
 from canfield_ros.nodes.fault_monitor import FaultMonitorNode
 
 __all__ = ["CanfieldSystem"]
+
+_logger = get_logger("canfield.bringup")
 
 
 def _parameters(values: Mapping[str, Any] | None) -> list[Parameter]:
@@ -94,6 +98,8 @@ class CanfieldSystem:
             self.executor.add_node(node)
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        #: Callbacks that raised while the system spun (each logged with its traceback).
+        self.callback_errors = 0
 
     def add_node(self, node: Node) -> None:
         """Spin another node (e.g. a client) on the system's executor."""
@@ -110,16 +116,22 @@ class CanfieldSystem:
     def _spin(self) -> None:
         # spin_once in a loop rather than spin(): shutdown() stops the loop and joins the
         # thread before the executor is torn down, so no callback runs on a dying node.
-        try:
-            while not self._stop.is_set() and self.executor.context.ok():
+        while not self._stop.is_set() and self.executor.context.ok():
+            try:
                 self.executor.spin_once(timeout_sec=0.05)
-        except ExternalShutdownException:
-            pass  # the context was shut down under us: normal at exit
-        except RuntimeError:
-            # Ctrl-C can shut the context down while the wait set is being built (rclpy
-            # raises its RCLError, a RuntimeError); anything else while it is up is a bug.
-            if self.executor.context.ok():
-                raise
+            except ExternalShutdownException:
+                return  # the context was shut down under us: normal at exit
+            except Exception as error:  # noqa: BLE001 - one node's bug must not stop the others
+                if not self.executor.context.ok():
+                    # Ctrl-C can shut the context down while the wait set is being built
+                    # (rclpy raises its RCLError, a RuntimeError): normal at exit.
+                    return
+                # The executor re-raises a callback's exception here: in one process that
+                # would stop every node (the bridge's services, the drives' setpoints). Log
+                # it with its traceback, loudly, and go on spinning the others.
+                self.callback_errors += 1
+                _logger.error(f"a callback raised {type(error).__name__}: {error}\n"
+                              + "".join(traceback.format_exception(error)))
 
     def spin_forever(self) -> None:
         """Spin in the calling thread until the context shuts down (Ctrl-C)."""

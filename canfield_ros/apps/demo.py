@@ -133,6 +133,10 @@ def _system(args: argparse.Namespace) -> int:
                 data["tracking"] = tracking.as_dict()
             data["figures"] = [str(path) for path in figures]
             _write_json(args.report, data)
+        if system.callback_errors:
+            # The system went on, but a callback raising is a bug: the run is not clean.
+            sys.stderr.write(f"canfield-demo: {system.callback_errors} callback(s) raised (logged above)\n")
+            return 1
         return 0
     except RuntimeError as error:
         sys.stderr.write(f"canfield-demo: scenario failed: {error}\n")

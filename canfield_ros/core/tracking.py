@@ -572,7 +572,8 @@ class Tracker:
         indices = np.array([index - 1, index, index + 1, index + 2])
         samples = self._samples(indices)
         times = self._grid_start + indices * period
-        now = self._solve(np.array([float(t)]))[0] if not self._stuck else samples[1]
+        now = self._solve(np.array([float(t)]))[0] if not self._stuck else self._between(samples[1], samples[2], t,
+                                                                                          float(times[1]))
         _, velocities = self._blended(times, samples, clip=False)
         note = self._limit_note(velocities)
         error = float(pointing_error(now.target_direction, now.tracked_direction))
@@ -581,6 +582,22 @@ class Tracker:
                               t < self._blend_start + self._blend_duration, t >= self._track.end_time)
 
     # ------------------------------------------------------------------ internals
+    def _between(self, before: _Sample, after: _Sample, t: float, t_before: float) -> _Sample:
+        """Degraded mode at ``t`` between two grid points: the target exactly, the commanded
+        direction interpolated (the bridge's spline runs between the same points)."""
+        weight = min(max((t - t_before) / self._period, 0.0), 1.0)
+        blended = (1.0 - weight) * before.tracked_direction + weight * after.tracked_direction
+        direction = _unit(blended)
+        tilt, azimuth = tilt_azimuth_from_direction(direction)
+        plunge = (1.0 - weight) * before.tracked[2] + weight * after.tracked[2]
+        target_direction, _, target_plunge, _ = self._track.sample(np.array([t]))
+        target_tilt, target_azimuth = tilt_azimuth_from_direction(target_direction[0])
+        return _Sample(before.position, before.velocity,
+                       np.array([float(target_tilt), float(target_azimuth), float(target_plunge[0])]),
+                       np.array([float(tilt), float(azimuth), float(plunge)]), target_direction[0], direction,
+                       before.reachable and after.reachable)
+
+
     def _samples(self, indices: NDArray[np.int64]) -> list[_Sample]:
         """Grid points by index (cached). In degraded mode each new point is seeded by the
         previous one, so they are solved in order from the last one known."""
