@@ -256,11 +256,18 @@ def test_killed_bridge_stops_the_drives_and_a_new_bridge_resumes(nodes, spinner,
     status = client.wait_status()
     assert status['result'] == 'accepted', status
     # Mid-motion: moving fast, and still well away (> max_tracking_error) from the target.
-    wait_for(lambda: np.max(np.abs(probe.truth() - start)) > 0.1, 5.0, 'the slew', nodes.check_alive)
+    # Both in one fresh sample, and the kill right after it: a check after the kill raced
+    # with the bridge's own scheduling (a bridge stalled for a few cycles just before the
+    # kill leaves the drives holding their last target, at rest: the drives did what they
+    # should, but the test then killed a bridge at rest).
+    def moving_fast() -> bool:
+        message = probe.latest('drive_sim/ground_truth')
+        return (message is not None and np.max(np.abs(np.array(message.position) - start)) > 0.1
+                and np.max(np.abs(message.velocity)) > 0.2)
+    wait_for(moving_fast, 5.0, 'the slew at speed', nodes.check_alive)
+    moving = probe.latest('drive_sim/ground_truth')
     nodes.kill('can_bridge')
     killed_at = time.monotonic()
-    moving = probe.latest('drive_sim/ground_truth')
-    assert np.max(np.abs(moving.velocity)) > 0.2, 'killed the bridge at rest'
     at_kill = np.array(moving.position)
 
     stopped_at = wait_for(probe.truth_still, 3.0 + harness.MASTER_HEARTBEAT_TIMEOUT_MS / 1000.0,

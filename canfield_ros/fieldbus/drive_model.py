@@ -71,7 +71,7 @@ Behaviour in the CiA 402 states
   SYNC, for a synchronous RPDO) moves the position demand (0x6062) linearly from its
   value at t0 to the target over the interpolation time period 0x60C2 (value·10^index s),
   then holds it. Velocity offset 0x60B1 (counts/s) is the feed-forward of the position
-  loop, for the segment it came with: 1.5 interpolation periods after the last target
+  loop, for the segment it came with: 2.5 interpolation periods after the last target
   without a new one (the master stopped) it no longer applies, and the motor holds the
   demand. Following error: in OPERATION_ENABLED, |demand − actual| beyond 0x6065
   for longer than 0x6066 ms sets statusword bit 13, sends EMCY 0x8611 and faults
@@ -144,7 +144,7 @@ _FOLLOWING_ERROR_MONITOR_OFF = 0xFFFF_FFFF
 _MAX_SUBSTEP = 1e-3                # s
 _MAX_CATCH_UP = 2.0                # s of motion integrated at most per update
 _STARVED_SECONDS = 0.03            # an update gap this long: the simulator was not scheduled
-_SEGMENT_SLACK = 1.5               # the velocity offset lasts this many interpolation periods
+_SEGMENT_SLACK = 2.5               # the velocity offset lasts this many interpolation periods
 _COB_ID_INVALID = 0x8000_0000
 _COB_ID_EXTENDED = 0x2000_0000
 _CW_HOMING_START = 0x10
@@ -1009,8 +1009,8 @@ class SimulatedDrive:
         # The velocity offset is the feed-forward of the segment it came with: when no new
         # target follows (the master stopped, SYNC lost) the demand holds, and so does the
         # motor, instead of running on against the position loop and standing off the
-        # demand by offset x tau with the torque that takes. Half a period of slack for a
-        # SYNC that comes late.
+        # demand by offset x tau with the torque that takes. The slack covers one SYNC cycle
+        # skipped and the next one late (a loaded master skips single cycles).
         offset = self._get(0x60B1, 0, 0) / per_rad
         if self._demand_period > 0.0 and at - self._demand_start > _SEGMENT_SLACK * self._demand_period:
             offset = 0.0
