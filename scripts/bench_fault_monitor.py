@@ -26,8 +26,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
-import subprocess
 import sys
 import threading
 import time
@@ -37,22 +35,12 @@ from typing import Any, Callable
 
 import numpy as np
 
+from private_netns import reexec_in_private_netns
+
 REPO = Path(__file__).resolve().parent.parent
 JOINTS = ['theta1', 'theta2', 'theta3']
 
 
-def reexec_in_private_netns() -> None:
-    """Re-run this script in a fresh network namespace with only loopback (no traffic out)."""
-    if os.environ.get('CANFIELD_NETNS') == '1':
-        return
-    outer = os.readlink('/proc/self/ns/net')
-    unshare = ['unshare', '-n'] if os.geteuid() == 0 else ['unshare', '-rn']
-    inner = ('source "$CANFIELD_REPO_DIR/scripts/env.sh" && canfield_setup_netns && '
-             'exec "$0" "$@"')
-    env = dict(os.environ, CANFIELD_OUTER_NETNS=outer, CANFIELD_REPO_DIR=str(REPO))
-    completed = subprocess.run([*unshare, 'bash', '-c', inner, sys.executable,
-                                str(Path(__file__).resolve()), *sys.argv[1:]], env=env)
-    sys.exit(completed.returncode)
 
 
 class Chain:
@@ -287,7 +275,7 @@ def main() -> None:
     options = parser.parse_args()
     if options.quick:
         options.stalls, options.slews = 12, 20
-    reexec_in_private_netns()
+    reexec_in_private_netns(__file__)
     sys.setswitchinterval(0.0005)  # as can_bridge's main does for its SYNC thread
 
     rng = np.random.default_rng(options.seed)

@@ -26,28 +26,17 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from private_netns import reexec_in_private_netns
+
 REPO = Path(__file__).resolve().parent.parent
 
 
-def reexec_in_private_netns() -> None:
-    """Re-run this script in a fresh network namespace with only loopback (no traffic out)."""
-    if os.environ.get('CANFIELD_NETNS') == '1':
-        return
-    outer = os.readlink('/proc/self/ns/net')
-    unshare = ['unshare', '-n'] if os.geteuid() == 0 else ['unshare', '-rn']
-    inner = ('source "$CANFIELD_REPO_DIR/scripts/env.sh" && canfield_setup_netns && '
-             'exec "$0" "$@"')
-    env = dict(os.environ, CANFIELD_OUTER_NETNS=outer, CANFIELD_REPO_DIR=str(REPO))
-    completed = subprocess.run([*unshare, 'bash', '-c', inner, sys.executable,
-                                str(Path(__file__).resolve()), *sys.argv[1:]], env=env)
-    sys.exit(completed.returncode)
 
 
 def figures(run, settle: float) -> dict[str, float]:
@@ -125,7 +114,7 @@ def main() -> int:
     args = parser.parse_args()
     if args.quick:
         args.duration, args.rates = 4.0, [3.0]
-    reexec_in_private_netns()
+    reexec_in_private_netns(__file__)
     started = time.monotonic()
     on = measure(True, args)
     off = measure(False, args)
