@@ -247,6 +247,32 @@ def master_and_drives():
         item.close()
 
 
+def test_the_latest_motor_limits_reach_the_drives_whatever_order_their_writes_run_in(master_and_drives):
+    """The latest motor limits are what the drives' 0x607D ends with.
+
+    Each set_limits writes the drives' software position limits in a thread of its own.
+    Here the first batch hangs
+    on a drive that does not answer SDO for 0x607D while the second is issued. (In CI the
+    threads of two batches issued back to back started in the other order and the older
+    one put 3.05 back: that order is not reproducible from outside, the master now rules
+    it out by construction, one batch at a time and only the latest.)"""
+    from canfield_ros.core.setpoint_stream import MotionLimits
+
+    md = master_and_drives()
+    master, drive = md.master, md.sim.drive(1)
+    drive.inject_sdo_silence(0x607D)
+    master.set_limits(MotionLimits.uniform(0.35, 3.04, 2.0, 10.0))    # hangs on node 1
+    time.sleep(0.1)
+    master.set_limits(MotionLimits.uniform(0.35, 3.0, 2.0, 10.0))     # the latest
+    time.sleep(0.1)
+    drive.clear_sdo_faults()     # the first batch's next attempt gets through
+    expected = UNITS.counts_from_angle(3.0)
+    md.wait(lambda: drive.object_value(0x607D, 2) == expected, 5.0, 'the latest limit on node 1')
+    time.sleep(1.5)              # every attempt of the first batch is over by now
+    assert drive.object_value(0x607D, 2) == expected
+    assert md.sim.drive(2).object_value(0x607D, 2) == expected
+
+
 def test_after_a_sync_stall_the_stream_restarts_at_rest_and_no_drive_faults(master_and_drives):
     # Issue 11: a bridge process stalled mid-slew (here the SYNC thread, by its lock) left
     # the drives standing at their last targets while the stream went on at 2 rad/s on

@@ -59,6 +59,8 @@ class BootAndHoming:
         _link: BusLink
         _running: bool
         _cycle: int
+        _limit_writes_lock: threading.Lock
+        _limits_generation: int
         def _send(self, msg: can.Message) -> bool: ...
         def _count_rx(self, msg: can.Message) -> None: ...
         def _on_other_frame(self, msg: can.Message) -> None: ...
@@ -197,7 +199,15 @@ class BootAndHoming:
                 self._on_other_frame(msg)
         return on_sdo_response
 
-    def _write_position_limits(self, writes: list[tuple[DriveState, tuple]]) -> None:
+    def _write_position_limits(self, writes: list[tuple[DriveState, tuple]], generation: int) -> None:
+        """Write new software position limits; one batch at a time, and only the latest
+        (an older batch whose thread runs after a newer one would undo it)."""
+        with self._limit_writes_lock:
+            if generation != self._limits_generation:
+                return  # superseded: the newer batch's thread writes the limits in force
+            self._write_limit_batch(writes)
+
+    def _write_limit_batch(self, writes: list[tuple[DriveState, tuple]]) -> None:
         for d, limit_writes in writes:
             sdo = d.sdo
             if sdo is None:

@@ -280,6 +280,10 @@ class BridgeMaster(BootAndHoming, RequestSequencing, CyclicExchange):
         self._last_sample: CycleSample | None = None
         self._stopped = threading.Event()
         self._stopped.set()
+        # Software position limits written after set_limits: one batch at a time, the
+        # latest only (see _write_position_limits).
+        self._limit_writes_lock = threading.Lock()
+        self._limits_generation = 0
 
     # ================================================================== lifetime
     def start(self) -> None:
@@ -512,6 +516,8 @@ class BridgeMaster(BootAndHoming, RequestSequencing, CyclicExchange):
         """
         with self._lock:
             self._stream.limits = limits
+            self._limits_generation += 1
+            generation = self._limits_generation
             writes = []
             for d in self._drives:
                 if d.od is None or d.plan is None:
@@ -527,7 +533,7 @@ class BridgeMaster(BootAndHoming, RequestSequencing, CyclicExchange):
                                        f'the new motor limits do not fit the drive: {error}; '
                                        'its boot plan keeps the old ones')
         if writes and self._running:
-            threading.Thread(target=self._write_position_limits, args=(writes,),
+            threading.Thread(target=self._write_position_limits, args=(writes, generation),
                              name='canfield-limits', daemon=True).start()
 
 
