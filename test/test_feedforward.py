@@ -405,3 +405,35 @@ def test_a_drive_lag_time_leads_only_without_a_velocity_offset():
             BridgeMaster(**arguments, drive_lag_time=bad)
     with pytest.raises(ValueError, match='feedforward'):
         BridgeMaster(**arguments, feedforward=1)
+
+
+def test_a_starved_simulator_catching_up_is_no_following_error():
+    """The simulator process not scheduled for 150 ms in mid-slew at 1.5 rad/s: its tick
+    runs first on wake-up (the motor moves on with the old target, then holds it), then the
+    queued SYNCs and targets come in a burst, and the demand runs 0.2 rad ahead of the motor
+    while it catches up. A real drive had each target in time: no EMCY 0x8611, no FAULT."""
+    speed = 1.5
+    master = CspMaster()
+    master.enable()
+    start = master.now
+    offset = round(speed * UNITS.counts_per_radian)
+
+    def ramp(t: float) -> float:
+        return THETA0 + speed * max(0.0, t - start)
+
+    for _ in range(20):
+        master.send(UNITS.counts_from_angle(ramp(master.now + 2 * PERIOD)), offset)
+        master.sync()
+    # Starved: no frame handled for 150 ms; on wake-up the tick thread runs first.
+    stalled_from = master.now
+    master.drive.poll(stalled_from + 0.15)
+    # Then the queued cycles, all at once (their RPDOs and SYNCs handled now).
+    for k in range(1, 16):
+        master.send(UNITS.counts_from_angle(ramp(stalled_from + k * PERIOD + 2 * PERIOD)), offset)
+        master.drive.on_frame(cp.SYNC_COB_ID, b'', stalled_from + 0.15)
+    master.now = round(stalled_from + 0.15, 9)
+    for _ in range(60):
+        master.send(UNITS.counts_from_angle(ramp(master.now + 2 * PERIOD)), offset)
+        master.sync()
+        assert master.state is S.OPERATION_ENABLED, f'the drive faulted: 0x{master.drive.object_value(0x603F):04X}'
+    assert abs(master.drive.true_angle - ramp(master.now)) < 1e-3

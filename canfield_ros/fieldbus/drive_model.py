@@ -75,7 +75,10 @@ Behaviour in the CiA 402 states
   without a new one (the master stopped) it no longer applies, and the motor holds the
   demand. Following error: in OPERATION_ENABLED, |demand − actual| beyond 0x6065
   for longer than 0x6066 ms sets statusword bit 13, sends EMCY 0x8611 and faults
-  (0x6065 = 0xFFFFFFFF: off). Holding position (below) and a mode change set the demand
+  (0x6065 = 0xFFFFFFFF: off). After the simulator process was not scheduled (an update
+  gap over 30 ms), the gap it leaves while the queued targets come in (for at most 1 s,
+  until the motor is back within the window) is no following error: a real drive had
+  each target in time. Holding position (below) and a mode change set the demand
   to the target and the velocity offset to 0.
 - Homing (0x6060 = 6): in OPERATION_ENABLED a rising edge of controlword bit 4 starts the
   method of 0x6098 (a falling edge or halt interrupts it). 35 and 37: the current position
@@ -144,6 +147,7 @@ _FOLLOWING_ERROR_MONITOR_OFF = 0xFFFF_FFFF
 _MAX_SUBSTEP = 1e-3                # s
 _MAX_CATCH_UP = 2.0                # s of motion integrated at most per update
 _STARVED_SECONDS = 0.03            # an update gap this long: the simulator was not scheduled
+_RESYNC_SECONDS = 1.0             # after a starved catch-up: longest time to get back in step
 _SEGMENT_SLACK = 2.5               # the velocity offset lasts this many interpolation periods
 _COB_ID_INVALID = 0x8000_0000
 _COB_ID_EXTENDED = 0x2000_0000
@@ -441,6 +445,8 @@ class SimulatedDrive:
         self.state = Cia402State.SWITCH_ON_DISABLED
         self._previous_controlword = 0
         self._following_error_since: float | None = None
+        self._no_following_error_evidence_until = -math.inf
+        self._resync_from = -math.inf
         self._following_error_flag = False
         # Homing state: None, 'search' or 'stop'.
         self._homing: str | None = None
@@ -933,6 +939,13 @@ class SimulatedDrive:
         # interval is no evidence of a following error (it made a starved simulator
         # fault a healthy drive with EMCY 0x8611).
         starved = elapsed > _STARVED_SECONDS
+        if starved:
+            # The frames queued meanwhile (SYNCs, targets) are handled after this catch-up,
+            # so the targets arrive in a burst and the demand runs ahead of a motor that
+            # held the old ones: until the motor is back within the window (at most
+            # _RESYNC_SECONDS), that gap is the simulator's, not the drive's.
+            self._no_following_error_evidence_until = now + _RESYNC_SECONDS
+            self._resync_from = now
         for i in range(steps):
             self._step(dt_step, start + (i + 1) * dt_step)
             if starved:
@@ -1158,6 +1171,13 @@ class SimulatedDrive:
             return
         error = abs(self._demand_counts(t) - self._position_counts())
         if error <= window:
+            self._following_error_since = None
+            if t > self._resync_from + 3.0 * self._interpolation_period():
+                # Back in step once the queued targets have arrived (a few periods after
+                # the catch-up): from here a following error counts again.
+                self._no_following_error_evidence_until = -math.inf
+            return
+        if t < self._no_following_error_evidence_until:
             self._following_error_since = None
             return
         if self._following_error_since is None:
