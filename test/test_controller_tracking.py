@@ -237,11 +237,19 @@ def test_stop_ends_tracking(s):
     times = np.arange(0.0, 10.01, 1.0)
     s.probe.send_track(start, times, CIRCLE.at(start).poses(start + times, PLUNGE))
     assert s.spin(lambda: s.controller.mode == "tracking", 2.0)
+    stopped_at = now(s)
     assert s.call("stop").success
     assert s.controller.mode in ("moving", "idle")
-    published = len(s.probe.trajectories)
+
+    def after_stop():
+        return [m for m in s.probe.trajectories if seconds_from_time(m.header.stamp) >= stopped_at]
+    # The brake (published in the stop service, it may reach the probe after the answer),
+    # and no horizon update after it over 4 update periods.
+    assert s.spin(lambda: len(after_stop()) >= 1, 2.0)
     s.spin(lambda: False, 0.4)
-    assert len(s.probe.trajectories) == published   # no more horizon updates
+    assert len(after_stop()) == 1, [seconds_from_time(m.header.stamp) - stopped_at for m in after_stop()]
+    _, _, v, _ = arrays(after_stop()[0])
+    assert np.all(v[-1] == 0.0)   # it is the brake: it ends at rest
 
 
 def test_a_stuck_motor_during_tracking_goes_on_with_two_motors(s):
