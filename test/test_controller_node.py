@@ -38,7 +38,7 @@ from canfield_ros.core.kinematics import (  # noqa: E402
     forward_kinematics,
     tpp_from_base_angles,
 )
-from canfield_ros.ros.ros_conversions import seconds_from_time  # noqa: E402
+from canfield_ros.ros.ros_conversions import seconds_from_time, time_from_seconds  # noqa: E402
 from canfield_ros.core.setpoint_stream import Trajectory as BridgeTrajectory  # noqa: E402
 
 pytestmark = pytest.mark.ros
@@ -114,9 +114,12 @@ class Probe(Node):
             message.name = list(names)
         self.commands[scheme].publish(message)
 
-    def send_direction(self, vector, frame="canfield_base") -> None:
+    def send_direction(self, vector, frame="canfield_base", stamp=None) -> None:
+        """A direction; with ``stamp`` (s) a sample of a moving target, else a slew."""
         message = Vector3Stamped()
         message.header.frame_id = frame
+        if stamp is not None:
+            message.header.stamp = time_from_seconds(stamp)
         message.vector.x, message.vector.y, message.vector.z = (float(v) for v in vector)
         self.direction.publish(message)
 

@@ -15,7 +15,6 @@ import pytest
 
 import rclpy  # noqa: F401  (a dependency: missing, the environment is broken, a failure)
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Vector3Stamped
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
@@ -49,13 +48,6 @@ class TrackProbe(Probe):
             point.time_from_start = duration_from_seconds(float(t))
             message.points.append(point)
         self.track.publish(message)
-
-    def send_stamped_direction(self, stamp: float, vector) -> None:
-        message = Vector3Stamped()
-        message.header.frame_id = "canfield_base"
-        message.header.stamp = time_from_seconds(stamp)
-        message.vector.x, message.vector.y, message.vector.z = (float(v) for v in vector)
-        self.direction.publish(message)
 
 
 @pytest.fixture
@@ -176,13 +168,13 @@ def test_stamped_direction_samples_are_a_moving_target(s):
     count = len(s.probe.statuses)
     for k in range(5):
         t = start + 0.1 * k
-        s.probe.send_stamped_direction(t, circle.directions([t])[0])
+        s.probe.send_direction(stamp=t, vector=circle.directions([t])[0])
         s.spin(lambda: now(s) >= t + 0.1, 1.0)
     assert s.controller.mode == "tracking"
     assert answer(s, count)["result"] == "accepted"
     # An older sample than the last is refused.
     count = len(s.probe.statuses)
-    s.probe.send_stamped_direction(start + 0.05, circle.directions([start])[0])
+    s.probe.send_direction(stamp=start + 0.05, vector=circle.directions([start])[0])
     reply = answer(s, count)
     assert reply["result"] == "rejected" and "time order" in reply["reason"]
 

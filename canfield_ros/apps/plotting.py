@@ -11,6 +11,7 @@ from typing import Sequence
 import numpy as np
 
 from canfield_ros.core.kinematics import Geometry, Limits, forward_kinematics
+from canfield_ros.core.tracking import pointing_error
 from canfield_ros.core.workspace import NominalWorkspace, ReducedWorkspace
 
 __all__ = ["plot_pointing_timeline", "plot_reduced_workspace", "plot_tracking_passes", "plot_workspace_panels"]
@@ -242,10 +243,8 @@ def plot_tracking_passes(path: str | Path, normal, degraded, stuck_motor: int,
         moving = run.times >= run.start
         error_axis.semilogy(run.times[moving] - run.start, np.maximum(run.error[moving], 1e-9),
                             color=color, lw=1.0, label=f"{label}: to the target")
-        with np.errstate(invalid="ignore"):
-            cross = np.linalg.norm(np.cross(run.commanded, run.achieved), axis=-1)
-            dot = np.sum(run.commanded * run.achieved, axis=-1)
-            tracking = np.arctan2(cross, dot)
+        with np.errstate(invalid="ignore"):   # nan where nothing was commanded yet
+            tracking = pointing_error(run.commanded, run.achieved)
         shown = moving & np.isfinite(tracking)
         error_axis.semilogy(run.times[shown] - run.start, np.maximum(tracking[shown], 1e-9), color=color,
                             lw=0.6, ls="--", alpha=0.7, label=f"{label}: to what is commanded")

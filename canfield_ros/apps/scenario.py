@@ -27,6 +27,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from canfield_ros.core import kinematics as kin
 from canfield_ros.ros.config import load_geometry_and_limits
+from canfield_ros.core.tracking import pointing_error
 from canfield_ros.ros.qos import COMMAND_QOS, FEEDBACK_QOS, LATCHED_QOS
 from canfield_ros.ros.ros_conversions import (duration_from_seconds, time_from_seconds,
                                           vector_from_diagnostic_value)
@@ -79,9 +80,8 @@ class SimulatorInjector:
 
 def _angle_between(first: Sequence[float], second: Sequence[float]) -> float:
     """Angle between two pointing directions given as (tilt, azimuth, ...), rad."""
-    a = kin.direction_from_tilt_azimuth(first[0], first[1])
-    b = kin.direction_from_tilt_azimuth(second[0], second[1])
-    return float(np.arctan2(np.linalg.norm(np.cross(a, b)), float(a @ b)))
+    return float(pointing_error(kin.direction_from_tilt_azimuth(first[0], first[1]),
+                                kin.direction_from_tilt_azimuth(second[0], second[1])))
 
 
 def _values(status: DiagnosticStatus) -> dict[str, str]:

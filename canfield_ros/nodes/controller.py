@@ -116,11 +116,13 @@ from canfield_ros.core.motion_planner import (
     MotionState,
     Plan,
     PlannerSettings,
+    Trajectory,
 )
 from canfield_ros.core.tracking import (
     MAX_EXTRAPOLATION,
     MAX_TRACK_POINTS,
     Tracker,
+    TrackingStatus,
     make_target_track,
     pointing_error,
 )
@@ -502,11 +504,13 @@ class ControllerNode(Node):
                 throttle_duration_sec=1.0)
         return MotionState(measured.position.copy())
 
-    def _publish_plan(self, plan: Plan) -> None:
-        trajectory = plan.trajectory
+    def _publish_trajectory(self, trajectory: Trajectory) -> None:
         self._trajectory_pub.publish(joint_trajectory_message(
             trajectory.start_time, trajectory.times, trajectory.positions, trajectory.velocities,
             trajectory.accelerations, JOINT_NAMES, self._values["base_frame_id"]))
+
+    def _publish_plan(self, plan: Plan) -> None:
+        self._publish_trajectory(plan.trajectory)
         self._plan = plan
         self._tracker = None  # a slew or a stop ends tracking
 
@@ -698,7 +702,7 @@ class ControllerNode(Node):
         latency_ms = (time.time_ns() - received_ns) * 1e-6 if received_ns else math.nan
         self._last_status = {"last_command": f"{scheme} {command}", "result": "accepted",
                              "reason": status.limit_note}
-        self._publish_tracking_status(now, f"tracking {scheme}: {command}", command_latency_ms=latency_ms)
+        self._publish_tracking_status(now, f"tracking {scheme}: {command}", status, command_latency_ms=latency_ms)
 
     def _commanded_direction(self, now: float) -> NDArray[np.float64] | None:
         """Where the joint is commanded to point now (the projection searches from there)."""
@@ -714,16 +718,16 @@ class ControllerNode(Node):
         tracker = self._tracker
         if tracker is None:
             return
-        trajectory = tracker.window(now, now + self._values["track_horizon"])
-        self._trajectory_pub.publish(joint_trajectory_message(
-            trajectory.start_time, trajectory.times, trajectory.positions, trajectory.velocities,
-            trajectory.accelerations, JOINT_NAMES, self._values["base_frame_id"]))
+        self._publish_trajectory(tracker.window(now, now + self._values["track_horizon"]))
 
-    def _publish_tracking_status(self, now: float, message: str, **extra: Any) -> None:
+    def _publish_tracking_status(self, now: float, message: str, status: TrackingStatus | None = None,
+                                 **extra: Any) -> None:
+        """``status`` with the tracker's state at ``now`` (``status``: already computed)."""
         tracker = self._tracker
         if tracker is None:
             return
-        status = tracker.status_at(now)
+        if status is None:
+            status = tracker.status_at(now)
         note = status.limit_note
         if not status.reachable:
             note = (f"target unreachable: tracking the nearest admissible direction, "
@@ -753,10 +757,11 @@ class ControllerNode(Node):
         self._publish_tracking_window(now)
         status = tracker.status_at(now)
         previous = self._last_status.get("reason", "")
-        if status.limit_note != previous and status.limit_note or (not status.reachable) != self._last_unreachable:
+        if ((status.limit_note and status.limit_note != previous)
+                or (not status.reachable) != self._last_unreachable):
             self._last_unreachable = not status.reachable
             self._last_status = dict(self._last_status, reason=status.limit_note)
-            self._publish_tracking_status(now, f"tracking {self._tracking_scheme}")
+            self._publish_tracking_status(now, f"tracking {self._tracking_scheme}", status)
 
     # ------------------------------------------------------------------ feedback
     def _on_joint_states(self, message: JointState) -> None:
